@@ -1,0 +1,1 @@
+"""Numeric planning algorithms of uavplan: scenario, steering, allocation, estimation, simulation."""

@@ -98,6 +98,8 @@ def predict(uav_positions, sensors, emitter, noise: NoiseModel):
     covariance : (m, m) ndarray
     jacobian : (m, 2) ndarray
     """
+    if not isinstance(noise, NoiseModel):
+        raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
     P = as_points("uav_positions", uav_positions)
     s = as_point("emitter", emitter)
     kinds = as_sensors(sensors, P.shape[0])

@@ -63,10 +63,11 @@ def soft_factors_sx(P: ca.SX, threat_centers: ca.SX, threat_kappas: ca.SX, other
 
 
 def log_objective_sx(P, s, noise, sensors, beta, threat_centers, threat_kappas, other_uavs, clearance, fim_prior):
-    """Symbolic ``(log J_C, det(fim_prior + Phi_H))`` for one team."""
-    logdet, det = log_det_sx(fim_prior + hybrid_fim_sx(P, s, noise, sensors))
+    """Symbolic ``(log J_C, fim_prior + Phi_H)`` for one team."""
+    F = fim_prior + hybrid_fim_sx(P, s, noise, sensors)
+    logdet, _ = log_det_sx(F)
     value = logdet - range_force_sx(P, s, beta) + soft_factors_sx(P, threat_centers, threat_kappas, other_uavs, clearance)
-    return value, det
+    return value, F
 
 
 @lru_cache(maxsize=None)
@@ -88,8 +89,8 @@ def build_log_objective(sensors: tuple[str, ...], n_threats: int, n_other: int) 
     other = ca.SX.sym("other_uavs", n_other, 2)
     rho = ca.SX.sym("clearance")
     prior = ca.SX.sym("fim_prior", 2, 2)
-    value, det = log_objective_sx(P, s, noise, sensors, beta, centers, kappas, other, rho, prior)
-    F = prior + hybrid_fim_sx(P, s, noise, sensors)
+    value, F = log_objective_sx(P, s, noise, sensors, beta, centers, kappas, other, rho, prior)
+    _, det = log_det_sx(F)
     return ca.Function(
         "log_objective",
         [P, s, noise, beta, centers, kappas, other, rho, prior],

@@ -1,0 +1,87 @@
+"""Plain-array views of a scenario that the planners share, and validation of planning inputs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models._checks import as_fim, as_points, as_sensors
+from models.objective import as_threats
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Arrays the planners need from a :class:`~planner.scenario.Scenario`, computed once."""
+
+    team_sizes: tuple[int, ...]
+    slices: tuple[slice, ...]
+    team_of_uav: np.ndarray  # (U,)
+    betas: np.ndarray  # (N,)
+    hard_radii: np.ndarray  # (N,)
+    threat_centers: np.ndarray  # (T, 2)
+    threat_kappas: np.ndarray  # (T,)
+    noise_vector: np.ndarray  # (5,)
+    step_length: float
+    max_turn: float  # rad per step
+    clearance: float
+
+    @property
+    def n_uavs(self) -> int:
+        return int(sum(self.team_sizes))
+
+    @property
+    def n_teams(self) -> int:
+        return len(self.team_sizes)
+
+
+def layout_of(scenario) -> Layout:
+    """The :class:`Layout` of ``scenario``."""
+    sizes = tuple(int(np.shape(team.uav_positions)[0]) for team in scenario.teams)
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    slices = tuple(slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]))
+    centers, kappas = as_threats(scenario.threats)
+    return Layout(
+        team_sizes=sizes,
+        slices=slices,
+        team_of_uav=np.repeat(np.arange(len(sizes)), sizes),
+        betas=np.array([float(team.beta) for team in scenario.teams]),
+        hard_radii=np.array([float(team.hard_radius) for team in scenario.teams]),
+        threat_centers=centers,
+        threat_kappas=kappas,
+        noise_vector=scenario.noise.as_vector(),
+        step_length=float(scenario.speed) * float(scenario.dt),
+        max_turn=float(np.deg2rad(scenario.turn_rate_deg)) * float(scenario.dt),
+        clearance=float(scenario.clearance),
+    )
+
+
+def check_plan_inputs(layout: Layout, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior):
+    """Validate the arguments of a ``plan`` call; return them as arrays and per-team sensor tuples."""
+    U, N = layout.n_uavs, layout.n_teams
+    P = as_points("uav_positions", uav_positions, rows=U)
+    headings = np.array(uav_headings, dtype=float)
+    if headings.shape != (U,):
+        raise ValueError(f"uav_headings must have shape ({U},), got shape {headings.shape}")
+    if not np.all(np.isfinite(headings)):
+        raise ValueError(f"uav_headings must be finite, got {headings.tolist()}")
+    S = as_points("emitter_estimates", emitter_estimates, rows=N)
+    if isinstance(sensors, str) or len(sensors) != U:
+        raise ValueError(f"sensors must name one sensor kind per UAV ({U}), got {sensors!r}")
+    team_sensors = tuple(
+        as_sensors(tuple(sensors[sl]), sl.stop - sl.start, name=f"sensors of team {i}")
+        for i, sl in enumerate(layout.slices)
+    )
+    if fim_prior is None:
+        priors = np.zeros((N, 2, 2))
+    else:
+        arr = np.array(fim_prior, dtype=float)
+        if arr.shape != (N, 2, 2):
+            raise ValueError(f"fim_prior must have shape ({N}, 2, 2), got shape {arr.shape}")
+        priors = np.stack([as_fim(f"fim_prior[{i}]", arr[i]) for i in range(N)])
+    for i, sl in enumerate(layout.slices):
+        ranges = np.hypot(*(P[sl] - S[i]).T)
+        if np.any(ranges < 1e-6):
+            j = sl.start + int(np.argmin(ranges))
+            raise ValueError(f"uav_positions[{j}] coincides with emitter_estimates[{i}]")
+    return P, headings, S, team_sensors, priors

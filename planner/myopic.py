@@ -1,0 +1,216 @@
+"""The paper's myopic gradient steering (eqs. 1, 5-8, 19, 20), all teams in one call.
+
+Each UAV heads along its own gradient of its team's ``log J_C`` (eq. 6 normalises every
+UAV's gradient to the step length ``v T``, so only its direction matters), turned at most
+``turn_rate * T`` from its current heading, and kept out of its team's hard radius by the
+turn-compliant rule of :mod:`planner.kinematics`. Inter-team collision terms use the other
+teams' current positions (centralised planning).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from models.noise import NOISE_SIZE
+from models.objective import SINGULAR_RATIO, log_det_sx, log_objective_sx
+
+from ._structure import Layout, check_plan_inputs, layout_of
+from .kinematics import keep_out_step
+
+log = logging.getLogger(__name__)
+
+GRADIENTS = ("exact", "finite-difference")
+
+
+@lru_cache(maxsize=256)
+def build_steering(team_sensors: tuple[tuple[str, ...], ...], n_threats: int) -> ca.Function:
+    """Compiled objective of every team and its exact gradient, in one function.
+
+    Team ``i``'s ``log J_C`` depends on its own rows of ``uav_positions`` and, through the
+    inter-team collision terms, on the other teams' rows of ``frozen_positions`` (the same
+    numbers at call time): the gradient with respect to ``uav_positions`` is then, row by
+    row, each UAV's gradient of its own team's objective.
+
+    Inputs: ``uav_positions`` (U, 2), ``frozen_positions`` (U, 2), ``emitter_estimates``
+    (N, 2), ``noise`` (5), ``betas`` (N), ``threat_centers`` (T, 2), ``threat_kappas`` (T),
+    ``clearance``, ``fim_priors`` (2, 2N) side by side. Outputs: ``values`` (N), ``gradient``
+    (U, 2), ``dets`` (N), ``traces`` (N).
+    """
+    sizes = [len(s) for s in team_sensors]
+    U, N = sum(sizes), len(sizes)
+    P = ca.SX.sym("uav_positions", U, 2)
+    Q = ca.SX.sym("frozen_positions", U, 2)
+    S = ca.SX.sym("emitter_estimates", N, 2)
+    noise = ca.SX.sym("noise", NOISE_SIZE)
+    betas = ca.SX.sym("betas", N)
+    centers = ca.SX.sym("threat_centers", n_threats, 2)
+    kappas = ca.SX.sym("threat_kappas", n_threats)
+    rho = ca.SX.sym("clearance")
+    priors = ca.SX.sym("fim_priors", 2, 2 * N)
+    values, dets, traces = [], [], []
+    start = 0
+    for i, sensors in enumerate(team_sensors):
+        rows = list(range(start, start + sizes[i]))
+        others = [r for r in range(U) if r not in rows]
+        other = Q[others, :] if others else ca.SX(0, 2)
+        prior = priors[:, 2 * i : 2 * i + 2]
+        value, F = log_objective_sx(P[rows, :], S[i, :].T, noise, sensors, betas[i], centers, kappas, other, rho, prior)
+        values.append(value)
+        dets.append(log_det_sx(F)[1])
+        traces.append(ca.trace(F))
+        start += sizes[i]
+    values = ca.vertcat(*values)
+    return ca.Function(
+        "steering",
+        [P, Q, S, noise, betas, centers, kappas, rho, priors],
+        [values, ca.gradient(ca.sum1(values), P), ca.vertcat(*dets), ca.vertcat(*traces)],
+        ["uav_positions", "frozen_positions", "emitter_estimates", "noise", "betas", "threat_centers", "threat_kappas", "clearance", "fim_priors"],
+        ["values", "gradient", "dets", "traces"],
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class MyopicPlan:
+    """One myopic planning step for every UAV.
+
+    Attributes
+    ----------
+    positions : (U, 2) ndarray, m
+        Next waypoints.
+    headings : (U,) ndarray, rad
+        Headings flown into them.
+    gradients : (U, 2) ndarray, 1/m
+        Each UAV's gradient of its team's ``log J_C`` (exact or finite-difference).
+    objective : (N,) ndarray
+        Each team's ``log J_C`` at the current positions (``-inf`` where singular).
+    singular : (N,) bool ndarray
+        Teams whose information is singular: their UAVs hold their headings (within the
+        keep-out rule) until the geometry gives information again.
+    keep_out_active : (U,) bool ndarray
+        UAVs whose heading the keep-out rule changed.
+    solve_time : float, s
+        Wall time of the planning call.
+    """
+
+    positions: np.ndarray
+    headings: np.ndarray
+    gradients: np.ndarray
+    objective: np.ndarray
+    singular: np.ndarray
+    keep_out_active: np.ndarray
+    solve_time: float
+
+
+class MyopicPlanner:
+    """The paper's gradient steering for every team of a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    gradient : {"exact", "finite-difference"}
+        ``"exact"`` differentiates the CasADi graph; ``"finite-difference"`` is the paper's
+        forward difference of eq. (7) with step ``delta``, taken on ``log J_C`` (its
+        direction differs from that of ``J_C``'s only at second order in ``delta``).
+    delta : float
+        Finite-difference step, m (paper: 1 m).
+    keep_out_margin : float, optional
+        Extra clearance (m) the keep-out rule keeps for the drift of the estimate between
+        steps; default one step length.
+
+    Examples
+    --------
+    >>> plan = MyopicPlanner(scenario).plan(positions, headings, estimates, sensors)  # doctest: +SKIP
+    """
+
+    def __init__(self, scenario, gradient: str = "exact", delta: float = 1.0, keep_out_margin: float | None = None):
+        if gradient not in GRADIENTS:
+            raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
+        if not (isinstance(delta, (int, float)) and np.isfinite(delta) and delta > 0):
+            raise ValueError(f"delta must be a finite number > 0, got {delta!r}")
+        self.scenario = scenario
+        self.gradient = gradient
+        self.delta = float(delta)
+        self.layout: Layout = layout_of(scenario)
+        margin = self.layout.step_length if keep_out_margin is None else float(keep_out_margin)
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"keep_out_margin must be >= 0, got {keep_out_margin!r}")
+        self.keep_out_margin = margin
+
+    def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> MyopicPlan:
+        """Next waypoint of every UAV.
+
+        Parameters
+        ----------
+        uav_positions : (U, 2) array, m
+            All UAVs, teams in order.
+        uav_headings : (U,) array, rad
+            Current headings.
+        emitter_estimates : (N, 2) array, m
+            Each team's current emitter estimate.
+        sensors : sequence of str, length U
+            The sensor each UAV reports (the allocation in force).
+        fim_prior : (N, 2, 2) array, optional
+            Information already gathered per team (cumulative mode).
+
+        Returns
+        -------
+        MyopicPlan
+        """
+        args = check_plan_inputs(self.layout, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior)
+        return self._plan(*args)
+
+    # The simulation calls this with inputs it has already validated.
+    def _plan(self, P, headings, S, team_sensors, priors) -> MyopicPlan:
+        t0 = time.perf_counter()
+        lay = self.layout
+        values, grad, dets, traces = self._evaluate(P, S, team_sensors, priors)
+        singular = ~(dets > SINGULAR_RATIO * traces**2) | ~np.isfinite(values)
+        if self.gradient == "finite-difference":
+            grad = self._finite_difference(P, S, team_sensors, priors, values)
+        desired = np.arctan2(grad[:, 1], grad[:, 0])
+        hold = singular[lay.team_of_uav] | ~np.all(np.isfinite(grad), axis=1) | (np.hypot(*grad.T) == 0.0)
+        desired = np.where(hold, headings, desired)
+        if np.any(hold):
+            log.debug("holding headings of UAVs %s (no usable gradient)", np.flatnonzero(hold).tolist())
+        new_p, new_h, constrained = keep_out_step(
+            P,
+            headings,
+            desired,
+            S[lay.team_of_uav],
+            lay.hard_radii[lay.team_of_uav],
+            step_length=lay.step_length,
+            max_turn=lay.max_turn,
+            margin=self.keep_out_margin,
+        )
+        values = np.where(singular, -np.inf, values)
+        return MyopicPlan(new_p, new_h, grad, values, singular, constrained, time.perf_counter() - t0)
+
+    def _evaluate(self, P, S, team_sensors, priors):
+        lay = self.layout
+        f = build_steering(team_sensors, lay.threat_centers.shape[0])
+        prior_block = np.concatenate(list(priors), axis=1) if len(priors) else np.zeros((2, 0))
+        out = f(P, P, S, lay.noise_vector, lay.betas, lay.threat_centers, lay.threat_kappas, lay.clearance, prior_block)
+        values = np.array(out[0]).ravel()
+        return values, np.array(out[1]), np.array(out[2]).ravel(), np.array(out[3]).ravel()
+
+    def _finite_difference(self, P, S, team_sensors, priors, base_values) -> np.ndarray:
+        """Forward differences of eq. (7): one coordinate of one UAV per team perturbed at a time."""
+        lay = self.layout
+        grad = np.zeros_like(P)
+        for local in range(max(lay.team_sizes)):
+            for axis in range(2):
+                moved = P.copy()
+                rows = [sl.start + local for sl in lay.slices if sl.start + local < sl.stop]
+                moved[rows, axis] += self.delta
+                f = build_steering(team_sensors, lay.threat_centers.shape[0])
+                prior_block = np.concatenate(list(priors), axis=1)
+                out = f(moved, P, S, lay.noise_vector, lay.betas, lay.threat_centers, lay.threat_kappas, lay.clearance, prior_block)
+                values = np.array(out[0]).ravel()
+                grad[rows, axis] = (values[lay.team_of_uav[rows]] - base_values[lay.team_of_uav[rows]]) / self.delta
+        return grad

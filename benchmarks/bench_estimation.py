@@ -63,8 +63,10 @@ def main(steps: int = 10000, noise_scale: float = 1.0, sensors: str = "AOA,AOA,A
     print(f"{'k':>6} {'mean ms':>8} {'median':>8} {'max ms':>8} {'batch ms':>9} {'|s_b-s|':>10} {'dev/err':>10} {'relin':>6} ok")
     for k, mean, med, mx, tb, err, rel, relin, ok in rows:
         print(f"{k:>6} {mean:8.3f} {med:8.3f} {mx:8.2f} {tb:9.2f} {err:10.3e} {rel:10.2e} {relin:6d} {ok}")
-    print(f"all {steps} updates: mean {times.mean() * 1e3:.3f} ms, max {times.max() * 1e3:.1f} ms, "
-          f"re-expansions {mle.relinearizations}")
+    warm = times[10:] if steps > 10 else times
+    print(f"all {steps} updates: mean {times.mean() * 1e3:.3f} ms; after the first 10 (compilation): "
+          f"mean {warm.mean() * 1e3:.3f} ms, 99th percentile {np.percentile(warm, 99) * 1e3:.2f} ms, "
+          f"max {warm.max() * 1e3:.1f} ms; re-expansions {mle.relinearizations}")
     return {"rows": rows, "times": times}
 
 

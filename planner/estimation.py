@@ -16,7 +16,10 @@ Two entry points share one solver core:
 
 Residuals and Jacobians come from the symbolic models of :mod:`models.sensors`, compiled
 once per sensor combination into CasADi functions that are evaluated on all the stored
-measurements of that combination in one call (columns are instances).
+measurements of that combination in one call (columns are instances). The incremental
+estimator keeps the measurements it has seen as a Taylor polynomial of their cost about a
+linearisation point, with a computed bound on what that truncation does to the estimate,
+and re-expands every record when the bound would be exceeded.
 """
 
 from __future__ import annotations
@@ -108,9 +111,10 @@ class EmitterEstimate:
 # --------------------------------------------------------------------------- compiled kernels
 #
 # Every kernel takes one measurement record per column: the UAV positions flattened column
-# major (x_1..x_K, y_1..y_K), the values (m), the inverse covariance flattened (m*m), and the
-# emitter (2), broadcast to all columns. Calling a CasADi Function with N columns evaluates
-# it N times in one call.
+# major (x_1..x_K, y_1..y_K), the values (m), the whitening matrix ``G = chol(Sigma)^-1``
+# (lower triangular, so ``G^T G = Sigma^-1``) flattened column major (m*m), and the emitter
+# (2), broadcast to all columns. Calling a CasADi Function with N columns evaluates it N
+# times in one call.
 
 
 def _symbols(sensors: tuple[str, ...]):
@@ -156,29 +160,42 @@ def _normal_sx(sensors: tuple[str, ...]):
     p, s, _, h, _ = _symbols(sensors)
     m = h.shape[0]
     z = ca.SX.sym("values", m)
-    w = ca.SX.sym("weight", m * m)
-    W = ca.reshape(w, m, m)
-    e = _residual_sx(z, h, sensors)
-    jac = ca.jacobian(h, s)
-    We = W @ e
-    WJ = W @ jac
-    chi2 = ca.dot(e, We)
-    b = jac.T @ We
-    F = jac.T @ WJ
-    return p, s, z, w, e, chi2, b, F
+    w = ca.SX.sym("whitening", m * m)
+    G = ca.reshape(w, m, m)
+    v = G @ _residual_sx(z, h, sensors)  # standardised residuals, independent N(0, 1)
+    Jv = G @ ca.jacobian(h, s)
+    chi2 = ca.dot(v, v)
+    b = Jv.T @ v
+    F = Jv.T @ Jv
+    return p, s, z, w, v, Jv, chi2, b, F
 
 
 @lru_cache(maxsize=None)
 def _build_normal_terms(sensors: tuple[str, ...]) -> ca.Function:
-    """``mle_normal_terms(uav_positions, values, weight, emitter) -> terms`` (6).
+    """``mle_normal_terms(uav_positions, values, whitening, emitter) -> terms`` (6).
 
-    ``terms = [e^T W e, b_x, b_y, F_xx, F_xy, F_yy]`` with ``b = J^T W e`` (minus half the
-    cost gradient) and ``F = J^T W J`` (the record's Fisher information), ``J = dh/ds``.
+    ``terms = [e^T W e, b_x, b_y, F_xx, F_xy, F_yy]`` with ``W = Sigma^-1``, ``b = J^T W e``
+    (minus half the cost gradient) and ``F = J^T W J`` (the record's Fisher information),
+    ``J = dh/ds``.
     """
-    p, s, z, w, _, chi2, b, F = _normal_sx(sensors)
+    p, s, z, w, _, _, chi2, b, F = _normal_sx(sensors)
     terms = ca.vertcat(chi2, b, F[0, 0], F[0, 1], F[1, 1])
     return ca.Function(
-        "mle_normal_terms", [p, z, w, s], [ca.densify(terms)], ["uav_positions", "values", "weight", "emitter"], ["terms"]
+        "mle_normal_terms", [p, z, w, s], [ca.densify(terms)], ["uav_positions", "values", "whitening", "emitter"], ["terms"]
+    )
+
+
+@lru_cache(maxsize=None)
+def _build_whitened_terms(sensors: tuple[str, ...]) -> ca.Function:
+    """``mle_whitened_terms(uav_positions, values, whitening, emitter) -> terms`` (3 m).
+
+    ``terms = [v; Jv[:, 0]; Jv[:, 1]]``: the standardised residuals ``v = G e`` and their
+    Jacobian ``Jv = G dh/ds``, for losses applied to each standardised residual.
+    """
+    p, s, z, w, v, Jv, _, _, _ = _normal_sx(sensors)
+    terms = ca.vertcat(v, Jv[:, 0], Jv[:, 1])
+    return ca.Function(
+        "mle_whitened_terms", [p, z, w, s], [ca.densify(terms)], ["uav_positions", "values", "whitening", "emitter"], ["terms"]
     )
 
 
@@ -189,13 +206,13 @@ def _taylor_indices(order: int) -> list[tuple[int, int]]:
 
 @lru_cache(maxsize=None)
 def _build_taylor_terms(sensors: tuple[str, ...]) -> ca.Function:
-    """``mle_taylor_terms(uav_positions, values, weight, emitter) -> terms``.
+    """``mle_taylor_terms(uav_positions, values, whitening, emitter) -> terms``.
 
     ``terms`` stacks every partial derivative ``d^(a+b) c / dx^a dy^b`` of the record's cost
     ``c = e^T W e`` up to order ``TAYLOR_ORDER + 1`` (in :func:`_taylor_indices` order), then
     the Fisher information ``[F_xx, F_xy, F_yy]`` and its derivatives by x and by y.
     """
-    p, s, z, w, _, chi2, _, F = _normal_sx(sensors)
+    p, s, z, w, _, _, chi2, _, F = _normal_sx(sensors)
     derivatives = [chi2]
     current = [chi2]
     for _ in range(TAYLOR_ORDER + 1):
@@ -209,7 +226,7 @@ def _build_taylor_terms(sensors: tuple[str, ...]) -> ca.Function:
         "mle_taylor_terms",
         [p, z, w, s],
         [ca.densify(terms)],
-        ["uav_positions", "values", "weight", "emitter"],
+        ["uav_positions", "values", "whitening", "emitter"],
         ["terms"],
         {"cse": True},
     )
@@ -283,20 +300,20 @@ class _Group:
         self.n = 0
         self._P = np.empty((2 * self.K, 8))
         self._Z = np.empty((self.m, 8))
-        self._W = np.empty((self.m * self.m, 8))
+        self._G = np.empty((self.m * self.m, 8))
 
     def append(self, p: np.ndarray, z: np.ndarray, w: np.ndarray) -> None:
         if self.n == self._P.shape[1]:
             grow = lambda a: np.concatenate([a, np.empty_like(a)], axis=1)  # noqa: E731
-            self._P, self._Z, self._W = grow(self._P), grow(self._Z), grow(self._W)
+            self._P, self._Z, self._G = grow(self._P), grow(self._Z), grow(self._G)
         self._P[:, self.n] = p
         self._Z[:, self.n] = z
-        self._W[:, self.n] = w
+        self._G[:, self.n] = w
         self.n += 1
 
     def columns(self, start: int = 0, stop: int | None = None):
         stop = self.n if stop is None else stop
-        return self._P[:, start:stop], self._Z[:, start:stop], self._W[:, start:stop]
+        return self._P[:, start:stop], self._Z[:, start:stop], self._G[:, start:stop]
 
     def min_range(self, start: int, stop: int, point: np.ndarray) -> float:
         P = self._P[:, start:stop]
@@ -309,10 +326,10 @@ def _flat_positions(measurement: Measurement) -> np.ndarray:
     return np.asarray(measurement.uav_positions, dtype=float).T.ravel()
 
 
-def _weights_for(
+def _whitening_for(
     measurements: Sequence[Measurement], points: np.ndarray, noise: NoiseModel, *, name: str, offset: int = 0
 ) -> list[np.ndarray]:
-    """Inverse covariance (m*m, column major) of each record, its covariance evaluated at ``points[k]``."""
+    """Whitening matrix ``chol(Sigma_k)^-1`` (m*m, column major) of each record, ``Sigma_k`` at ``points[k]``."""
     by_kind: dict[tuple[str, ...], list[int]] = {}
     for k, meas in enumerate(measurements):
         by_kind.setdefault(meas.sensors, []).append(k)
@@ -337,11 +354,9 @@ def _weights_for(
         except np.linalg.LinAlgError as exc:
             raise ValueError(f"{name}: the noise covariance of a measurement is not positive definite") from exc
         eye = np.broadcast_to(np.eye(m), cov.shape)
-        inv_chol = np.linalg.solve(chol, eye)
-        W = np.swapaxes(inv_chol, 1, 2) @ inv_chol
-        W = 0.5 * (W + np.swapaxes(W, 1, 2))
+        G = np.linalg.solve(chol, eye)
         for col, k in enumerate(idx):
-            out[k] = W[col].T.ravel()
+            out[k] = G[col].T.ravel()
     return out  # type: ignore[return-value]
 
 
@@ -349,7 +364,7 @@ def _weights_for(
 
 
 def _loss_weights(chi2: np.ndarray, loss: str, scale: float) -> tuple[np.ndarray, float]:
-    """IRLS weights ``rho'(d^2)`` and total loss ``sum rho(d^2)`` of Mahalanobis distances ``d``."""
+    """IRLS weights ``rho'(v^2)`` and total loss ``sum rho(v^2)`` of standardised residuals, ``chi2 = v^2``."""
     if loss == "l2":
         return np.ones_like(chi2), float(chi2.sum())
     d = np.sqrt(np.maximum(chi2, 0.0))
@@ -400,53 +415,54 @@ class _Solve(NamedTuple):
     message: str
 
 
+# Below this Mahalanobis length the Gauss-Newton step is taken without a cost check: near
+# the optimum the cost change of a step (its square) drowns in the round-off of the
+# residuals (a TDOA range difference of 20 km ranges is known to ~1e-11 m), while the step
+# itself, computed from the gradient, is still accurate to ~1e-10 sigma.
+TRUSTED_STEP = 1e-3
+
+
 def _gauss_newton(evaluate: Callable[[np.ndarray], _Normal | None], s0: np.ndarray, max_iter: int, xtol: float) -> _Solve:
     """Levenberg-Marquardt on ``evaluate`` from ``s0``.
 
-    Converged when the step is below ``xtol`` in the metric of the information (the step
-    relative to the estimate's standard deviation), or when the steps stop shrinking at the
-    round-off floor. Near the optimum the cost change of a step drops below the round-off of
-    the cost; there steps are taken on the Gauss-Newton model alone.
+    Converged when the Gauss-Newton step is below ``xtol`` in the metric of the information
+    (the step relative to the estimate's standard deviation), below a few ulps of the
+    position, or when steps shorter than ``TRUSTED_STEP`` stop shrinking (the round-off
+    floor). Longer steps must decrease the cost, with Levenberg-Marquardt damping if not.
     """
     s = np.array(s0, dtype=float)
     cur = evaluate(s)
     if cur is None:
         return _Solve(s, None, False, 0, "cost or Jacobian not finite at the initial guess")
     lam = 0.0
-    last_step = math.inf
+    last_trusted = math.inf
     it = 0
     while it < max_iter:
         it += 1
         F, b = cur.F, cur.b
         if not _is_regular(F):
             return _Solve(s, cur, False, it, "singular Fisher information: the measurements do not fix the emitter")
-        A = F + lam * np.diag(np.diag(F))
-        step = np.linalg.solve(A, b)
+        step = np.linalg.solve(F, b)
         if not np.all(np.isfinite(step)):
             return _Solve(s, cur, False, it, "non-finite Gauss-Newton step")
-        mahal2 = float(step @ F @ step)
+        mahal = math.sqrt(max(float(step @ F @ step), 0.0))
         step_norm = float(np.hypot(*step))
-        floor = 8 * _EPS * (1.0 + float(np.hypot(*s)))
-        if mahal2 <= xtol * xtol or step_norm <= floor:
+        if mahal <= xtol or step_norm <= 8 * _EPS * (1.0 + float(np.hypot(*s))):
             return _Solve(s + step, cur, True, it, "converged: step below tolerance")
-        predicted = 2 * float(b @ step) - mahal2
-        # the cost is a sum of many terms, each known to a few ulps
-        resolution = 64 * _EPS * max(abs(cur.cost), 1.0)
-        if predicted <= resolution and lam > 0.0:
-            lam = 0.0
-            continue
-        if predicted <= resolution:
-            # below the cost's resolution: trust the model, stop when the steps stop shrinking
-            if step_norm >= 0.5 * last_step:
+        if mahal <= TRUSTED_STEP:
+            if step_norm >= 0.5 * last_trusted:
                 return _Solve(s + step, cur, True, it, "converged: step at the round-off floor")
             trial = evaluate(s + step)
             if trial is None:
                 return _Solve(s, cur, False, it, "cost or Jacobian not finite near the optimum")
-            s, cur, last_step = s + step, trial, step_norm
+            s, cur, last_trusted, lam = s + step, trial, step_norm, 0.0
             continue
+        last_trusted = math.inf
+        if lam > 0.0:
+            step = np.linalg.solve(F + lam * np.diag(np.diag(F)), b)
         trial = evaluate(s + step)
         if trial is not None and trial.cost <= cur.cost:
-            s, cur, last_step = s + step, trial, step_norm
+            s, cur = s + step, trial
             lam = 0.0 if lam < 1e-6 else lam / 10.0
         else:
             lam = max(10.0 * lam, 1e-4)
@@ -468,30 +484,29 @@ def _finish(res: _Solve, s0: np.ndarray, eval0: _Normal | None) -> EmitterEstima
 # --------------------------------------------------------------------------- exact evaluation
 
 
-def _exact_terms(groups: Sequence[tuple[_Group, int, int]], s: np.ndarray) -> list[np.ndarray]:
-    out = []
-    for group, start, stop in groups:
-        if stop > start:
-            P, Z, W = group.columns(start, stop)
-            out.append(np.array(_build_normal_terms(group.sensors)(P, Z, W, s)))
-    return out
+def _make_exact_evaluator(groups: Sequence[tuple[_Group, int, int]], loss: str, scale: float):
+    """Cost and normal equations of the records ``group[start:stop]``, each evaluated exactly."""
+    groups = [g for g in groups if g[2] > g[1]]
 
-
-def _make_exact_evaluator(groups, loss: str, scale: float):
     def evaluate(s: np.ndarray) -> _Normal | None:
-        terms = _exact_terms(groups, s)
-        if not terms:
-            return _Normal(0.0, np.zeros(2), np.zeros((2, 2)))
-        T = np.concatenate(terms, axis=1) if len(terms) > 1 else terms[0]
-        if not np.all(np.isfinite(T)):
-            return None
-        if loss == "l2":
-            tot = T.sum(axis=1)
-            cost = float(tot[0])
-        else:
-            weights, cost = _loss_weights(T[0], loss, scale)
-            tot = T @ weights
-        return _Normal(cost, tot[1:3].copy(), _fim_from(tot[3:6]))
+        tot = np.zeros(6)
+        for group, start, stop in groups:
+            P, Z, G = group.columns(start, stop)
+            if loss == "l2":
+                T = np.array(_build_normal_terms(group.sensors)(P, Z, G, s))
+                if not np.all(np.isfinite(T)):
+                    return None
+                tot += T.sum(axis=1)
+                continue
+            m = group.m
+            T = np.array(_build_whitened_terms(group.sensors)(P, Z, G, s))
+            if not np.all(np.isfinite(T)):
+                return None
+            v, j0, j1 = T[:m], T[m : 2 * m], T[2 * m :]
+            weights, rho = _loss_weights(v * v, loss, scale)
+            wv = weights * v
+            tot += [rho, np.sum(wv * j0), np.sum(wv * j1), np.sum(weights * j0 * j0), np.sum(weights * j0 * j1), np.sum(weights * j1 * j1)]
+        return _Normal(float(tot[0]), tot[1:3], _fim_from(tot[3:6]))
 
     return evaluate
 
@@ -499,9 +514,9 @@ def _make_exact_evaluator(groups, loss: str, scale: float):
 # --------------------------------------------------------------------------- public functions
 
 
-def _groups_of(measurements: Sequence[Measurement], weights: Sequence[np.ndarray]) -> list[tuple[_Group, int, int]]:
+def _groups_of(measurements: Sequence[Measurement], whitening: Sequence[np.ndarray]) -> list[tuple[_Group, int, int]]:
     groups: dict[tuple[str, ...], _Group] = {}
-    for meas, w in zip(measurements, weights):
+    for meas, w in zip(measurements, whitening):
         group = groups.get(meas.sensors)
         if group is None:
             group = groups[meas.sensors] = _Group(meas.sensors)
@@ -534,12 +549,15 @@ def hybrid_mle(
         Where each record's covariance ``Sigma_k`` is evaluated: one point for all, or one
         per record. ``None`` (default) means ``initial_guess``.
     loss : {"l2", "huber", "cauchy"}
-        ``"l2"`` is the maximum-likelihood cost of eq. (22). The robust losses are applied to
-        each record's Mahalanobis distance ``d_k = sqrt(e_k^T Sigma_k^-1 e_k)`` by
-        iteratively reweighted least squares, to bound the pull of outliers.
+        ``"l2"`` is the maximum-likelihood cost of eq. (22). The robust losses replace
+        ``v^2`` by ``rho(v^2)`` for every standardised residual ``v`` (the entries of
+        ``chol(Sigma_k)^-1 e_k``, independent N(0, 1) under the model), by iteratively
+        reweighted least squares, to bound the pull of outliers: Huber
+        ``rho = v^2`` for ``|v| <= c``, ``2 c |v| - c^2`` beyond; Cauchy
+        ``rho = c^2 log(1 + v^2 / c^2)``.
     loss_scale : float
-        Where the robust loss departs from ``d^2``, in units of the standardised residual
-        (sigma), default 3.
+        ``c``, where the robust loss departs from ``v^2``, in units of the standardised
+        residual (sigma), default 3.
     max_iter : int
         Most iterations (trial steps included); 0 returns the initial guess unsolved.
     xtol : float
@@ -582,8 +600,8 @@ def hybrid_mle(
     xtol = as_float("xtol", xtol, positive=True)
     points = _covariance_points(covariance_at, len(measurements), s0)
     name = "initial_guess" if covariance_at is None else "covariance_at"
-    weights = _weights_for(measurements, points, noise, name=name)
-    evaluate = _make_exact_evaluator(_groups_of(measurements, weights), loss, loss_scale)
+    whitening = _whitening_for(measurements, points, noise, name=name)
+    evaluate = _make_exact_evaluator(_groups_of(measurements, whitening), loss, loss_scale)
     est = _run(evaluate, s0, max_iter, xtol)
     if not est.success:
         logger.warning("hybrid MLE failed (%s); returning the initial guess %s", est.message, s0.tolist())
@@ -630,14 +648,14 @@ def fisher_information(measurements: Sequence[Measurement], emitter, noise: Nois
     s = as_point("emitter", emitter)
     noise = _check_noise(noise)
     points = _covariance_points(covariance_at, len(measurements), s)
-    weights = _weights_for(measurements, points, noise, name="emitter" if covariance_at is None else "covariance_at")
+    whitening = _whitening_for(measurements, points, noise, name="emitter" if covariance_at is None else "covariance_at")
     total = np.zeros(3)
-    for group, start, stop in _groups_of(measurements, weights):
-        P, Z, W = group.columns(start, stop)
+    for group, start, stop in _groups_of(measurements, whitening):
+        P, Z, G = group.columns(start, stop)
         K = group.K
         if np.any(np.hypot(P[:K] - s[0], P[K:] - s[1]) < MIN_RANGE):
             raise ValueError(f"emitter {s.tolist()} coincides with a UAV of the measurements")
-        total += np.array(_build_normal_terms(group.sensors)(P, Z, W, s))[3:6].sum(axis=1)
+        total += np.array(_build_normal_terms(group.sensors)(P, Z, G, s))[3:6].sum(axis=1)
     return _fim_from(total)
 
 
@@ -652,18 +670,26 @@ class _Kernel:
     """One compiled function evaluated on a single record through preallocated buffers.
 
     A plain CasADi call from Python costs tens of microseconds in argument conversion;
-    writing into buffers the function reads in place costs a few.
+    writing into buffers the function reads in place costs a few. The buffers are shared,
+    so a kernel must not be called from two threads at once.
     """
 
     def __init__(self, function: ca.Function):
+        self._function = function
         self._args = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._out = np.zeros(function.nnz_out(0))
-        self._buffer, self._eval = function.buffer()
+        try:
+            self._buffer, self._eval = function.buffer()
+        except AttributeError:  # CasADi without Function.buffer: plain calls
+            self._eval = None
+            return
         for i, arg in enumerate(self._args):
             self._buffer.set_arg(i, memoryview(arg))
         self._buffer.set_res(0, memoryview(self._out))
 
     def __call__(self, *args) -> np.ndarray:
+        if self._eval is None:
+            return np.array(self._function(*args)).ravel(order="F")
         for buf, arg in zip(self._args, args):
             buf[:] = arg
         self._eval()
@@ -797,6 +823,20 @@ class HybridMLE:
     estimate settles, and their amortised cost stays bounded. With a robust loss the IRLS
     weights depend on the estimate, so no summary is kept and every update evaluates all
     records (cost proportional to their number).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from models import NoiseModel, measure
+    >>> noise = NoiseModel(sigma_aoa=1e-5, sigma_tdoa=1e-3, sigma_sc=1e-7)
+    >>> rng = np.random.default_rng(0)
+    >>> mle = HybridMLE(noise, initial_guess=[1.5e3, -1e3])
+    >>> for k in range(50):
+    ...     P = np.array([[2e4, 0.0], [0.0, 2e4], [-2e4, 0.0]]) + 30.0 * k
+    ...     mle.add(measure(P, ("SC", "SC", "AOA"), [0.0, 0.0], noise, rng))
+    ...     est = mle.update()
+    >>> bool(est.success), bool(np.hypot(*est.position) < 5 * np.sqrt(np.trace(est.covariance)))
+    (True, True)
     """
 
     def __init__(
@@ -875,15 +915,14 @@ class HybridMLE:
         m = measurement.values.shape[0]
         cov = _single_kernels(sensors)[0](p, point, self._noise_vector).reshape(m, m)
         try:
-            inv_chol = np.linalg.inv(np.linalg.cholesky(cov))
+            G = np.linalg.inv(np.linalg.cholesky(cov))
         except np.linalg.LinAlgError as exc:
             raise ValueError(f"the noise covariance of the measurement at {name} is not positive definite") from exc
-        W = inv_chol.T @ inv_chol
         group = self._groups.get(sensors)
         if group is None:
             group = self._groups[sensors] = _Group(sensors)
             self._folded[sensors] = 0
-        group.append(p, measurement.values, (0.5 * (W + W.T)).ravel())
+        group.append(p, measurement.values, G.T.ravel())
         self._measurements.append(measurement)
         self._points.append(point)
 
@@ -924,11 +963,11 @@ class HybridMLE:
             start, stop = self._folded[key], group.n
             if stop <= start:
                 continue
-            P, Z, W = group.columns(start, stop)
+            P, Z, G = group.columns(start, stop)
             if stop - start == 1:
-                terms = _single_kernels(key)[1](P[:, 0], Z[:, 0], W[:, 0], summary.point)
+                terms = _single_kernels(key)[1](P[:, 0], Z[:, 0], G[:, 0], summary.point)
             else:
-                terms = np.array(_build_taylor_terms(key)(P, Z, W, summary.point))
+                terms = np.array(_build_taylor_terms(key)(P, Z, G, summary.point))
             summary.fold(terms, group.min_range(start, stop, summary.point))
             self._folded[key] = stop
 
@@ -968,6 +1007,8 @@ class HybridMLE:
         start = s0
         for _ in range(3):
             est = _run(self._summarised_evaluator(), start, self.max_iter, self.xtol)
+            if not est.success and not _is_regular(self._summary.normal(start).F):
+                return est  # the records do not fix the emitter; an exact solve would agree
             if not est.success or not self._within_reach(est.position):
                 break
             if self._summary_valid(est.position, np.asarray(est.covariance)):

@@ -99,6 +99,8 @@ def _build(team_sensors, n_threats: int, horizon: int, hard_threats: bool, ipopt
     S = S_m / KM
     priors = ca.SX.sym("fim_priors", 2, 2 * N)
     scales = ca.SX.sym("fim_scales", N)
+    weights = ca.SX.sym("shaping_weights", N)
+    tail = ca.SX.sym("terminal_steps")
     noise = ca.SX.sym("noise", NOISE_SIZE)
     betas = ca.SX.sym("betas", N)
     centers = ca.SX.sym("threat_centers_km", n_threats, 2)
@@ -108,7 +110,7 @@ def _build(team_sensors, n_threats: int, horizon: int, hard_threats: bool, ipopt
     min_sep = ca.SX.sym("min_separation_km")
     step = ca.SX.sym("step_length_km")
     max_turn = ca.SX.sym("max_turn")
-    params = [p0, psi0, S_m, priors, scales, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn]
+    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn]
 
     psi = [ca.SX.sym(f"psi_{k}", U) for k in range(Hn)]
     X = [ca.SX.sym(f"x_{k}", U) for k in range(Hn)]
@@ -138,12 +140,13 @@ def _build(team_sensors, n_threats: int, horizon: int, hard_threats: bool, ipopt
         for i, sensors in enumerate(team_sensors):
             P_m = KM * Pk[rows[i], :]
             s_m = S_m[i, :].T
-            info_sum[i] = info_sum[i] + hybrid_fim_sx(P_m, s_m, noise, sensors)
+            step_info = hybrid_fim_sx(P_m, s_m, noise, sensors)
+            info_sum[i] = info_sum[i] + (1 + tail) * step_info if k == Hn - 1 else info_sum[i] + step_info
             others = [r for r in range(U) if r not in rows[i]]
             other = Pk[others, :] if others else ca.SX(0, 2)
             P_i = Pk[rows[i], :]
             shaping = -range_force_sx(P_i, S[i, :].T, betas[i]) + soft_factors_sx(P_i, centers, kappas, other, rho)
-            objective += shaping / Hn
+            objective += weights[i] * shaping / Hn
         keep = [((X[k][j] - S[int(team_of[j]), 0]) ** 2 + (Y[k][j] - S[int(team_of[j]), 1]) ** 2) / radii[int(team_of[j])] ** 2 for j in range(U)]
         add(ca.vertcat(*keep), 1.0, np.inf)
         sep = [((X[k][a] - X[k][b]) ** 2 + (Y[k][a] - Y[k][b]) ** 2) / min_sep**2 for a in range(U) for b in range(a + 1, U)]
@@ -264,6 +267,7 @@ class RecedingHorizonPlanner:
         min_separation: float = 100.0,
         hard_threats: bool = False,
         warm_start: bool = True,
+        terminal_steps: float | None = None,
         ipopt_options: dict | None = None,
     ):
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
@@ -277,6 +281,9 @@ class RecedingHorizonPlanner:
         self.min_separation = float(min_separation)
         self.hard_threats = bool(hard_threats)
         self.warm_start = bool(warm_start)
+        self.terminal_steps = float(self.horizon if terminal_steps is None else terminal_steps)
+        if not (np.isfinite(self.terminal_steps) and self.terminal_steps >= 0):
+            raise ValueError(f"terminal_steps must be >= 0, got {terminal_steps!r}")
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
         options = dict(DEFAULT_IPOPT)
@@ -310,11 +317,15 @@ class RecedingHorizonPlanner:
         lay = self.layout
         # Normalise each team's information by its prior's scale (or one step's, with no
         # prior) so the lifted entries are O(1); log det only shifts by a constant.
-        scales = np.array([np.trace(prior) for prior in priors])
-        for i, sl in enumerate(lay.slices):
-            if not scales[i] > 0:
-                one_step = np.array(build_fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector))
-                scales[i] = max(self.horizon * np.trace(one_step), 1e-300)
+        planned = np.array(
+            [(self.horizon + self.terminal_steps) * np.trace(np.array(build_fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector))) for i, sl in enumerate(lay.slices)]
+        )
+        gathered = np.array([np.trace(prior) for prior in priors])
+        scales = np.where(gathered > 0, gathered, np.maximum(planned, 1e-300))
+        # The gradient of log det(prior + planned) shrinks like planned / (prior + planned)
+        # as information accumulates; the range force and soft factors are weighted by the
+        # same share, so they keep the balance they have in the paper's one-step objective.
+        weights = planned / np.maximum(planned + gathered, 1e-300)
         prior_block = np.concatenate(list(priors), axis=1)
         parts = [
             P / KM,
@@ -322,12 +333,14 @@ class RecedingHorizonPlanner:
             S,
             prior_block,
             scales,
+            weights,
+            np.array([self.terminal_steps]),
             lay.noise_vector,
             lay.betas,
             lay.threat_centers / KM,
             lay.threat_kappas / KM,
             np.array([lay.clearance / KM]),
-            lay.hard_radii / KM,
+            (lay.hard_radii + self.myopic.keep_out_margin) / KM,
             np.array([self.min_separation / KM]),
             np.array([lay.step_length / KM]),
             np.array([lay.max_turn]),
@@ -422,7 +435,7 @@ class RecedingHorizonPlanner:
             # The NLP sees only H steps: the executed state must also leave a turn that keeps out for ever.
             new_p, new_h, constrained = keep_out_step(
                 P, headings, psi[0], S[lay.team_of_uav], lay.hard_radii[lay.team_of_uav],
-                step_length=lay.step_length, max_turn=lay.max_turn, margin=self.myopic.keep_out_margin,
+                step_length=lay.step_length, max_turn=lay.max_turn, margin=self.myopic.keep_out_margin, commit_band=0.0,
             )
             fallback = False
         else:

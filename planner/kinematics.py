@@ -24,6 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
+# |sin| of the angle from the radial below which the objective's along-circle sense is ignored.
+TANGENT_DEADBAND = np.sin(np.deg2rad(1.0))
+
 
 def wrap_angle(x):
     """Wrap angles into (-pi, pi]."""
@@ -91,6 +94,7 @@ def keep_out_step(
     step_length: float,
     max_turn: float,
     margin: float,
+    commit_band: float | None = None,
     n_candidates: int = 64,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One constant-speed, turn-limited step per UAV that respects its keep-out circle.
@@ -108,6 +112,10 @@ def keep_out_step(
         Keep-out radius of each UAV (its team's hard radius).
     step_length, max_turn, margin : float
         ``v T`` (m), ``turn_rate T`` (rad) and the extra clearance kept for estimate drift (m).
+    commit_band : float, optional
+        Slack (m) below which a UAV pulled inwards follows the circle rule even where its
+        wanted heading is still safe; default two turn diameters. ``0`` applies the rule only
+        where the wanted heading is unsafe (for plans that already respect the keep-out).
 
     Returns
     -------
@@ -126,9 +134,9 @@ def keep_out_step(
     # Inside a band of two turn diameters around the keep-out, a UAV the objective pulls
     # inwards follows the circle rule below even where its wanted heading is still safe:
     # that commits it to a loop once started, instead of dithering outwards.
-    radius = turn_radius(step_length, max_turn)
+    band = 4.0 * turn_radius(step_length, max_turn) if commit_band is None else float(commit_band)
     inward = np.sum(unit(desired) * (positions - centres), axis=-1) < 0.0
-    ok = (slack >= 0.0) & ~((slack < 4.0 * radius) & inward)
+    ok = (slack >= 0.0) & ~((slack < band) & inward)
     new_headings = wanted.copy()
     bad = np.flatnonzero(~ok)
     if bad.size:
@@ -147,8 +155,14 @@ def keep_out_step(
         tangent = left_normal(np.arctan2(radial[:, 1], radial[:, 0]))  # counter-clockwise
         along = np.sum(unit(desired[bad]) * tangent, axis=1)
         moving = np.sum(unit(headings[bad]) * tangent, axis=1)
-        sense = np.where(along != 0.0, np.sign(along), np.where(moving >= 0.0, 1.0, -1.0))
-        target = np.arctan2(sense * tangent[:, 1], sense * tangent[:, 0])
+        # Within a degree of straight in (or out), keep the sense it is flying: a reversal
+        # costs a loop, and round-off must not trigger one.
+        sense = np.where(np.abs(along) > TANGENT_DEADBAND, np.sign(along), np.where(moving >= 0.0, 1.0, -1.0))
+        # Aim along the tangent line to the (inflated) keep-out circle on that side: inwards
+        # from afar, along the circle once on it.
+        rho = np.linalg.norm(radial, axis=1)
+        inward = np.arctan2(-radial[:, 1], -radial[:, 0])
+        target = inward - sense * np.arcsin(np.minimum(1.0, (radii[bad] + margin) / rho))
         distance = np.abs(wrap_angle(cand - target[:, None]))
         score = np.where(cand_slack >= 0.0, distance, np.inf)
         best = np.argmin(score, axis=1)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -66,6 +66,8 @@ class SimulationResult:
         The true emitters.
     metadata : dict
         mode, seed, steps, gradient, horizon, information, wall time.
+    scenario : Scenario or None
+        The scenario that was run.
     """
 
     positions: np.ndarray
@@ -88,6 +90,25 @@ class SimulationResult:
     team_of_uav: np.ndarray
     emitters: np.ndarray
     metadata: dict = field(default_factory=dict)
+    scenario: object = None
+
+    # Names of the array fields, in order (what result.npz holds).
+    @classmethod
+    def array_fields(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls) if f.name not in ("metadata", "scenario"))
+
+    def save(self, out_dir) -> None:
+        """Write ``result.npz`` and ``result.json`` into ``out_dir`` (see :mod:`planner.results_io`)."""
+        from .results_io import save_result
+
+        save_result(self, out_dir)
+
+    @classmethod
+    def load(cls, out_dir) -> "SimulationResult":
+        """Read back what :meth:`save` (or ``uavplan run``) wrote into ``out_dir``."""
+        from .results_io import load_result
+
+        return load_result(out_dir)
 
     @property
     def steps(self) -> int:
@@ -245,7 +266,8 @@ def simulate(
         estimates[k] = estimate
         sq_err[k] = np.sum((estimate - emitters) ** 2, axis=1)
         if k < steps:
-            priors = info_est if cumulative else np.zeros((N, 2, 2))
+            # The horizon objective always counts the information gathered so far.
+            priors = info_est if (cumulative or mode == "horizon") else np.zeros((N, 2, 2))
             plan = planner._plan(P, H, estimate.copy(), tuple(team_sensors), priors.copy())
             P, H = plan.positions, plan.headings
             plan_time[k] = plan.solve_time
@@ -288,4 +310,5 @@ def simulate(
         team_of_uav=lay.team_of_uav.copy(),
         emitters=emitters,
         metadata=metadata,
+        scenario=scenario,
     )

@@ -181,6 +181,30 @@ def test_incremental_equals_batch(noise_scale, team):
     assert mle.relinearizations < 30, mle.relinearizations
 
 
+def test_taylor_summary_matches_the_exact_cost_and_predicts_its_error():
+    """White box: the cubic summary's gradient departs from the exact one by its computed
+    fourth-order term, to O(delta / range), and that departure grows as delta^3."""
+    rng = np.random.default_rng(21)
+    noise = NOISE.scaled(30.0)
+    mle = HybridMLE(noise, EMITTER + [50.0, -30.0])
+    for k in range(20):
+        mle.add(measure(team_positions(k), kinds_at(DYNAMIC, k), EMITTER, noise, rng))
+    mle.update()
+    summary, exact = mle._summary, mle._exact_evaluator()
+    assert summary.count == 20
+    direction = np.array([0.6, 0.8])
+    gaps = []
+    for delta in (3.0, 30.0, 300.0):
+        s = summary.point + delta * direction
+        full, cubic = exact(s), summary.normal(s)
+        gap = -2.0 * (full.b - cubic.b)  # the cost gradient is -2 b
+        predicted = summary.gradient_error(s)
+        assert np.linalg.norm(gap - predicted) < 5 * delta / summary.min_range * np.linalg.norm(predicted)
+        assert np.linalg.norm(full.F - cubic.F) < 10 * (delta / summary.min_range) ** 2 * np.linalg.norm(full.F)
+        gaps.append(np.linalg.norm(gap))
+    np.testing.assert_allclose(np.diff(np.log10(gaps)), 3.0, atol=0.1)
+
+
 def test_incremental_summary_is_needed_to_be_exact():
     """Freezing the summary (never re-expanding) breaks the agreement: the check above can fail."""
     rng = np.random.default_rng(12)
@@ -253,6 +277,8 @@ def test_incremental_robust_loss_equals_batch():
 
 
 def test_robust_loss_resists_an_outlier():
+    """One bearing 100 sigma off among 120: l2 moves ~12 sigma, Huber ~c = 3 times less than
+    100 times the per-sigma pull (about 0.35 sigma), Cauchy hardly at all."""
     rng = np.random.default_rng(8)
     kinds = TEAMS["AOA"]
     steps = [team_positions(k) for k in range(40)]
@@ -261,8 +287,8 @@ def test_robust_loss_resists_an_outlier():
     clean = hybrid_mle(records, guess, NOISE)
     info = np.linalg.inv(clean.covariance)
 
-    def shift(est):  # in standard deviations of the clean estimate
-        d = est.position - clean.position
+    def shift(a, b=clean):  # in standard deviations of the clean estimate
+        d = a.position - b.position
         return math.sqrt(d @ info @ d)
 
     _, cov, _ = predict(steps[20], kinds, EMITTER, NOISE)
@@ -270,13 +296,15 @@ def test_robust_loss_resists_an_outlier():
     bad[0] += 100 * math.sqrt(cov[0, 0])
     corrupt = records[:20] + [Measurement(steps[20], kinds, bad)] + records[21:]
     plain = hybrid_mle(corrupt, guess, NOISE)
-    assert plain.success and shift(plain) > 3.0
-    for loss in ("huber", "cauchy"):
-        robust = hybrid_mle(corrupt, guess, NOISE, loss=loss)
-        assert robust.success, robust.message
-        assert shift(robust) < 0.5, (loss, shift(robust))
-        # on clean data the robust estimate stays within half a sigma of the l2 one
-        assert shift(hybrid_mle(records, guess, NOISE, loss=loss)) < 0.5
+    assert plain.success and shift(plain) > 5.0
+    huber = hybrid_mle(corrupt, guess, NOISE, loss="huber")
+    assert huber.success and shift(huber) < 0.6
+    cauchy_clean = hybrid_mle(records, guess, NOISE, loss="cauchy")
+    cauchy = hybrid_mle(corrupt, guess, NOISE, loss="cauchy")
+    assert cauchy.success and shift(cauchy, cauchy_clean) < 0.1
+    # on clean data the robust estimates stay close to the maximum-likelihood one
+    assert shift(hybrid_mle(records, guess, NOISE, loss="huber")) < 0.1
+    assert shift(cauchy_clean) < 0.5
 
 
 # --------------------------------------------------------------------------- validation

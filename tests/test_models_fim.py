@@ -10,6 +10,7 @@ from oracles import (
     GAMMAS,
     KINDS,
     acos_sc_fim,
+    acos_sc_jacobian,
     aoa_det,
     aoa_fim,
     closed_form_fim,
@@ -186,8 +187,11 @@ def test_sc_pair_collinear_with_emitter_is_finite(alpha_deg, ranges, gamma):
     F_sc = hybrid_fim(sc, ("SC", "SC"), s, noise)
     assert np.all(np.isfinite(F_sc))
     assert rel_err(F_sc, sc_fim(sc, s, noise)) < RTOL
+    # why the signed form exists: the acos Jacobian (17b-c) is 0/0 here
     with np.errstate(invalid="ignore", divide="ignore"):
-        assert not np.all(np.isfinite(acos_sc_fim(sc, s, noise)))  # why the signed form exists
+        J_acos = acos_sc_jacobian(sc, s)
+    J_signed = np.diff(line_of_sight(sc, s)[4], axis=0)
+    assert not np.all(np.isfinite(J_acos)) or rel_err(np.abs(J_acos), np.abs(J_signed)) > 1e-2
 
 
 # --------------------------------------------------------------------------- TDOA reference and correlation

@@ -13,7 +13,6 @@ from scipy.optimize import brentq, minimize
 from models import hybrid_fim, log_objective, log_objective_gradient
 from oracles import (
     GAMMAS,
-    KINDS,
     paper_noise,
     polar_positions,
     random_scene,

@@ -34,15 +34,7 @@ def _busy_scene(rng, noise):
     return P, s, dict(beta=5.0, threats=threats, other_uavs=other, clearance=20.0, fim_prior=prior)
 
 
-TERMS = {
-    "logdet": dict(),
-    "beta": dict(beta=8.0),
-    "threats": "threats",
-    "intra": "intra",
-    "inter": "inter",
-    "prior": "prior",
-    "all": "all",
-}
+TERMS = ("logdet", "beta", "threats", "intra", "inter", "prior", "all")
 
 
 def _scene_for(term, rng, noise):
@@ -75,9 +67,9 @@ def _central_differences(P, kinds, s, noise, h, kw):
 # --------------------------------------------------------------------------- value
 
 
-@pytest.mark.parametrize("term", list(TERMS))
+@pytest.mark.parametrize("term", TERMS)
 def test_value_matches_term_by_term_oracle(term):
-    rng = np.random.default_rng(list(TERMS).index(term))
+    rng = np.random.default_rng(TERMS.index(term))
     noise = paper_noise()
     P, s, kw = _scene_for(term, rng, noise)
     v = log_objective(P, KINDS6, s, noise, **kw)
@@ -140,9 +132,9 @@ def test_large_beta_does_not_overflow():
 # --------------------------------------------------------------------------- gradient
 
 
-@pytest.mark.parametrize("term", list(TERMS))
+@pytest.mark.parametrize("term", TERMS)
 def test_gradient_matches_central_differences(term):
-    rng = np.random.default_rng(100 + list(TERMS).index(term))
+    rng = np.random.default_rng(100 + TERMS.index(term))
     noise = paper_noise()
     P, s, kw = _scene_for(term, rng, noise)
     g = log_objective_gradient(P, KINDS6, s, noise, **kw)

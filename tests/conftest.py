@@ -1,0 +1,52 @@
+"""Shared fixtures: the paper's scenarios and small synthetic ones."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from models import NoiseModel
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "examples" / "scenarios"
+
+PAPER_NOISE = NoiseModel(sigma_aoa=2 * math.pi * 1e-5 / 180, sigma_tdoa=0.0015, sigma_sc=1e-7, gamma=0.8, scan_rate=math.pi)
+
+
+@pytest.fixture(scope="session")
+def paper_noise() -> NoiseModel:
+    return PAPER_NOISE
+
+
+@pytest.fixture(scope="session")
+def scenario_dir() -> Path:
+    return SCENARIOS
+
+
+def load(name: str):
+    from planner import load_scenario
+
+    return load_scenario(SCENARIOS / name)
+
+
+@pytest.fixture(scope="session")
+def fig1a():
+    return load("fig1a_sc_sc.toml")
+
+
+@pytest.fixture(scope="session")
+def fig1d():
+    return load("fig1d_tdoa_aoa.toml")
+
+
+@pytest.fixture(scope="session")
+def fig1e():
+    return load("fig1e_mixed.toml")
+
+
+@pytest.fixture(scope="session")
+def fig2():
+    return load("fig2_dynamic.toml")

@@ -5,7 +5,7 @@
 """
 
 from .allocation import TABLE_I, allocate, permissible_combinations
-from .estimation import EmitterEstimate, HybridMLE, hybrid_mle
+from .estimation import LOSSES, EmitterEstimate, HybridMLE, fisher_information, hybrid_mle
 from .horizon import HorizonPlan, RecedingHorizonPlanner
 from .myopic import MyopicPlan, MyopicPlanner
 from .scenario import Scenario, ScenarioError, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
@@ -28,6 +28,8 @@ __all__ = [
     "hybrid_mle",
     "HybridMLE",
     "EmitterEstimate",
+    "fisher_information",
+    "LOSSES",
     "MyopicPlanner",
     "MyopicPlan",
     "RecedingHorizonPlanner",

@@ -82,7 +82,7 @@ class _Problem:
 
 
 @lru_cache(maxsize=64)
-def _build(team_sensors, n_threats: int, horizon: int, hard_threats: bool, ipopt_items: tuple) -> _Problem:
+def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: bool, ipopt_items: tuple) -> _Problem:
     """Multiple-shooting NLP with the information matrices lifted into variables.
 
     Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
@@ -92,7 +92,7 @@ def _build(team_sensors, n_threats: int, horizon: int, hard_threats: bool, ipopt
     """
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
-    U, N, Hn = sum(sizes), len(sizes), horizon
+    U, N, Hn = sum(sizes), len(sizes), len(blocks)
     p0 = ca.SX.sym("uav_positions_km", U, 2)
     psi0 = ca.SX.sym("uav_headings", U)
     S_m = ca.SX.sym("emitter_estimates", N, 2)  # metres: the FIM differentiates with respect to it
@@ -134,19 +134,23 @@ def _build(team_sensors, n_threats: int, horizon: int, hard_threats: bool, ipopt
         prev_psi = psi0 if k == 0 else psi[k - 1]
         prev_x = p0[:, 0] if k == 0 else X[k - 1]
         prev_y = p0[:, 1] if k == 0 else Y[k - 1]
-        add(psi[k] - prev_psi, -np.inf, np.inf)  # bounds set from max_turn below
-        add(X[k] - prev_x - step * ca.cos(psi[k]), 0.0, 0.0)
-        add(Y[k] - prev_y - step * ca.sin(psi[k]), 0.0, 0.0)
+        m = int(blocks[k])
+        add(psi[k] - prev_psi, -np.inf, np.inf)  # bounds (m * max_turn) set at solve time
+        # A node of m steps turns at a constant rate: an exact arc of m chords.
+        rate = (psi[k] - prev_psi) / m
+        add(X[k] - prev_x - step * sum(ca.cos(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
+        add(Y[k] - prev_y - step * sum(ca.sin(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
         for i, sensors in enumerate(team_sensors):
             P_m = KM * Pk[rows[i], :]
             s_m = S_m[i, :].T
-            step_info = hybrid_fim_sx(P_m, s_m, noise, sensors)
-            info_sum[i] = info_sum[i] + (1 + tail) * step_info if k == Hn - 1 else info_sum[i] + step_info
+            # m measurements, counted at the node (the arc's end).
+            weight = m + (tail if k == Hn - 1 else 0)
+            info_sum[i] = info_sum[i] + weight * hybrid_fim_sx(P_m, s_m, noise, sensors)
             others = [r for r in range(U) if r not in rows[i]]
             other = Pk[others, :] if others else ca.SX(0, 2)
             P_i = Pk[rows[i], :]
             shaping = -range_force_sx(P_i, S[i, :].T, betas[i]) + soft_factors_sx(P_i, centers, kappas, other, rho)
-            objective += weights[i] * shaping / Hn
+            objective += weights[i] * m * shaping / sum(blocks)
         keep = [((X[k][j] - S[int(team_of[j]), 0]) ** 2 + (Y[k][j] - S[int(team_of[j]), 1]) ** 2) / radii[int(team_of[j])] ** 2 for j in range(U)]
         add(ca.vertcat(*keep), 1.0, np.inf)
         sep = [((X[k][a] - X[k][b]) ** 2 + (Y[k][a] - Y[k][b]) ** 2) / min_sep**2 for a in range(U) for b in range(a + 1, U)]
@@ -267,6 +271,7 @@ class RecedingHorizonPlanner:
         min_separation: float = 100.0,
         hard_threats: bool = False,
         warm_start: bool = True,
+        blocks=None,
         terminal_steps: float | None = None,
         ipopt_options: dict | None = None,
     ):
@@ -278,10 +283,18 @@ class RecedingHorizonPlanner:
             raise TypeError(f"ipopt_options must be a dict, got {type(ipopt_options).__name__}")
         self.scenario = scenario
         self.horizon = int(horizon)
+        if blocks is None:
+            blocks = (1,) * self.horizon
+        blocks = tuple(int(b) for b in blocks) if not isinstance(blocks, str) else blocks
+        if isinstance(blocks, str) or len(blocks) != self.horizon or blocks[0] != 1 or any(b < 1 for b in blocks):
+            raise ValueError(f"blocks must give {self.horizon} whole step counts >= 1, the first 1, got {blocks!r}")
+        self.blocks = blocks
+        self.span = int(sum(blocks))
+        self._ends = np.cumsum(blocks) - 1  # step index (0-based) at which each node ends
         self.min_separation = float(min_separation)
         self.hard_threats = bool(hard_threats)
         self.warm_start = bool(warm_start)
-        self.terminal_steps = float(self.horizon if terminal_steps is None else terminal_steps)
+        self.terminal_steps = float(0.0 if terminal_steps is None else terminal_steps)
         if not (np.isfinite(self.terminal_steps) and self.terminal_steps >= 0):
             raise ValueError(f"terminal_steps must be >= 0, got {terminal_steps!r}")
         self.layout = layout_of(scenario)
@@ -299,7 +312,7 @@ class RecedingHorizonPlanner:
     def problem(self, team_sensors) -> _Problem:
         """The compiled NLP for one sensor pattern (built on first use, then cached)."""
         info = _build.cache_info()
-        problem = _build(tuple(team_sensors), self.layout.threat_centers.shape[0], self.horizon, self.hard_threats, self._ipopt_items)
+        problem = _build(tuple(team_sensors), self.layout.threat_centers.shape[0], self.blocks, self.hard_threats, self._ipopt_items)
         if _build.cache_info().misses > info.misses:
             self.builds += 1
         return problem
@@ -318,7 +331,7 @@ class RecedingHorizonPlanner:
         # Normalise each team's information by its prior's scale (or one step's, with no
         # prior) so the lifted entries are O(1); log det only shifts by a constant.
         planned = np.array(
-            [(self.horizon + self.terminal_steps) * np.trace(np.array(build_fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector))) for i, sl in enumerate(lay.slices)]
+            [(self.span + self.terminal_steps) * np.trace(np.array(build_fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector))) for i, sl in enumerate(lay.slices)]
         )
         gathered = np.array([np.trace(prior) for prior in priors])
         scales = np.where(gathered > 0, gathered, np.maximum(planned, 1e-300))
@@ -347,19 +360,43 @@ class RecedingHorizonPlanner:
         ]
         return np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
 
-    def _rollout(self, P, headings, S, team_sensors) -> tuple[np.ndarray, np.ndarray]:
-        """Headings (H, U) and positions (H, U, 2) of the myopic planner flown H steps, estimates held."""
+    def _rollout(self, P, headings, S, team_sensors) -> np.ndarray:
+        """Per-step headings (span, U) of the myopic planner flown over the horizon, estimates held."""
         N = self.layout.n_teams
-        psi = np.zeros((self.horizon, P.shape[0]))
-        pos = np.zeros((self.horizon, P.shape[0], 2))
+        psi = np.zeros((self.span, P.shape[0]))
         zero = np.zeros((N, 2, 2))
-        for k in range(self.horizon):
+        for k in range(self.span):
             step = self.myopic._plan(P, headings, S, team_sensors, zero)
             # Unwrapped, so that consecutive headings differ by the turn actually flown.
             headings = headings + wrap_angle(step.headings - headings)
             P = step.positions
-            psi[k], pos[k] = headings, P
-        return psi, pos
+            psi[k] = headings
+        return psi
+
+    def _nodes(self, P, headings, step_psi) -> tuple[np.ndarray, np.ndarray]:
+        """Node headings (H, U) sampled from per-step headings and node positions (H, U, 2) by the NLP's arcs."""
+        L = self.layout.step_length
+        node_psi = step_psi[self._ends]
+        pos = np.zeros(node_psi.shape + (2,))
+        prev_p, prev_psi = np.asarray(P, dtype=float), np.asarray(headings, dtype=float)
+        for k, m in enumerate(self.blocks):
+            rate = (node_psi[k] - prev_psi) / m
+            arc = prev_psi[None, :] + np.arange(1, m + 1)[:, None] * rate[None, :]
+            prev_p = prev_p + L * np.stack([np.cos(arc).sum(0), np.sin(arc).sum(0)], axis=1)
+            pos[k] = prev_p
+            prev_psi = node_psi[k]
+        return node_psi, pos
+
+    def _steps_of(self, headings, node_psi) -> np.ndarray:
+        """Per-step headings (span, U) of a node plan (constant turn rate within a node)."""
+        out = np.zeros((self.span, node_psi.shape[1]))
+        prev = np.asarray(headings, dtype=float)
+        for k, m in enumerate(self.blocks):
+            rate = (node_psi[k] - prev) / m
+            start = self._ends[k] - m + 1
+            out[start : self._ends[k] + 1] = prev[None, :] + np.arange(1, m + 1)[:, None] * rate[None, :]
+            prev = node_psi[k]
+        return out
 
     def _pack(self, problem: _Problem, psi: np.ndarray, pos: np.ndarray, p: np.ndarray) -> np.ndarray:
         steps = np.concatenate([psi[:, :, None], pos / KM], axis=2)  # (H, U, 3) -> psi, x, y per step
@@ -375,9 +412,9 @@ class RecedingHorizonPlanner:
     def _bounds(self, problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
         lbg, ubg = problem.lbg.copy(), problem.ubg.copy()
         per = problem.per_step_g
-        for k in range(problem.horizon):
-            lbg[k * per : k * per + problem.n_uavs] = -self.layout.max_turn
-            ubg[k * per : k * per + problem.n_uavs] = self.layout.max_turn
+        for k, m in enumerate(self.blocks):
+            lbg[k * per : k * per + problem.n_uavs] = -m * self.layout.max_turn
+            ubg[k * per : k * per + problem.n_uavs] = m * self.layout.max_turn
         return lbg, ubg
 
     def _plan(self, P, headings, S, team_sensors, priors) -> HorizonPlan:
@@ -391,20 +428,20 @@ class RecedingHorizonPlanner:
         warm = self.warm_start and self._previous is not None and self._previous[0] == team_sensors
         if warm:
             _, x_prev, lam_x_prev, lam_g_prev = self._previous
-            psi_prev, pos_prev = self._unpack(problem, x_prev)
+            prev_headings = self._previous_headings
+            node_prev, _ = self._unpack(problem, x_prev)
+            steps_prev = self._steps_of(prev_headings, node_prev)
             # Shift by one step; extend the last step by repeating its turn.
-            turn = psi_prev[-1] - psi_prev[-2] if Hn > 1 else np.zeros(U)
-            psi_next = psi_prev[-1] + turn
-            pos_next = pos_prev[-1] + lay.step_length * np.stack([np.cos(psi_next), np.sin(psi_next)], axis=1)
-            psi0 = np.concatenate([psi_prev[1:], psi_next[None]])
-            pos0 = np.concatenate([pos_prev[1:], pos_next[None]])
+            turn = steps_prev[-1] - steps_prev[-2] if self.span > 1 else np.zeros(U)
+            shifted = np.concatenate([steps_prev[1:], (steps_prev[-1] + turn)[None]])
             # Re-express the headings continuously from the current heading.
-            psi0 = headings + np.cumsum(wrap_angle(np.diff(np.concatenate([headings[None], psi0]), axis=0)), axis=0)
+            shifted = headings + np.cumsum(wrap_angle(np.diff(np.concatenate([headings[None], shifted]), axis=0)), axis=0)
+            psi0, pos0 = self._nodes(P, headings, shifted)
             x0 = self._pack(problem, psi0, pos0, p)
             lam_x0 = self._shift_steps(lam_x_prev, problem.per_step_x, Hn)
             lam_g0 = self._shift_steps(lam_g_prev, problem.per_step_g, Hn)
         else:
-            psi0, pos0 = self._rollout(P, headings, S, team_sensors)
+            psi0, pos0 = self._nodes(P, headings, self._rollout(P, headings, S, team_sensors))
             x0 = self._pack(problem, psi0, pos0, p)
             lam_x0 = np.zeros(problem.n_x)
             lam_g0 = np.zeros(problem.n_g)
@@ -430,6 +467,7 @@ class RecedingHorizonPlanner:
         singular = np.zeros(lay.n_teams, dtype=bool)
         if accepted:
             self._previous = (team_sensors, x, np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
+            self._previous_headings = headings.copy()
             psi, trajectory = self._unpack(problem, x)
             heading_traj = wrap_angle(psi)
             # The NLP sees only H steps: the executed state must also leave a turn that keeps out for ever.

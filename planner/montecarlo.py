@@ -678,32 +678,33 @@ def plot_montecarlo(summary: MonteCarloSummary, axes=None):
     """
     import matplotlib.pyplot as plt
 
+    from .plotting import team_color
+
     if axes is None:
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
     axes = np.asarray(axes).ravel()
     t = summary.time
-    colors = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0", "C1", "C2"])
     for ax, stats, label, unit in (
         (axes[0], summary.rmse, "estimation error", "m"),
         (axes[1], summary.area_1sigma, r"$A_{1\sigma}$", r"m$^2$"),
     ):
         for team in range(summary.n_teams):
-            color = colors[team % len(colors)]
+            color = team_color(team)
             name = _team_label(summary, team)
             low, high = _positive(stats.p5[:, team]), _positive(stats.p95[:, team])
             ax.fill_between(t, low, high, color=color, alpha=0.25, linewidth=0, label=f"{name}: 5-95 %")
             ax.plot(t, _positive(stats.median[:, team]), color=color, linewidth=1.6, label=f"{name}: median")
         if stats is summary.rmse:
             for team in range(summary.n_teams):
-                ax.plot(t, _positive(summary.rmse_ensemble[:, team]), color=colors[team % len(colors)],
+                ax.plot(t, _positive(summary.rmse_ensemble[:, team]), color=team_color(team),
                         linestyle="--", linewidth=0.9, label=f"{_team_label(summary, team)}: RMSE over runs")
         ax.set_yscale("log")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"{label} [{unit}]")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(f"{label} ({unit})")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small")
-    axes[0].set_title(f"{summary.n_runs} runs, {summary.mode}: estimation error")
-    axes[1].set_title(r"area of the 1$\sigma$ error ellipse (CRLB)")
+    axes[0].set_title(f"{summary.n_runs} runs, {summary.mode} planner: estimation error")
+    axes[1].set_title(r"error-ellipse area $A_{1\sigma}$ (cumulative FIM at the truth)")
     return axes
 
 
@@ -721,10 +722,12 @@ def _positive(values: np.ndarray) -> np.ndarray:
 def _save_plot(summary: MonteCarloSummary, path: Path) -> None:
     import matplotlib.pyplot as plt
 
+    from .plotting import save_figure
+
     axes = plot_montecarlo(summary)
     fig = axes[0].figure
     try:
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=120)
+            save_figure(fig, tmp, close=False)
     finally:
         plt.close(fig)

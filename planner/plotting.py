@@ -317,22 +317,6 @@ def closest_approach(result, teams: tuple[int, int] | None = None) -> dict:
 # maps
 
 
-def _draw_threats(ax, scenario) -> list:
-    handles = []
-    centers, kappas = scenario.threat_centers, scenario.threat_kappas
-    for c, kappa in zip(centers, kappas):
-        ax.add_patch(Circle(c / KM, kappa / KM, facecolor=THREAT_FACE, edgecolor=THREAT_EDGE, alpha=0.6, lw=1.0, zorder=1))
-    if len(centers):
-        ax.plot(centers[:, 0] / KM, centers[:, 1] / KM, THREAT_MARKER, color=THREAT_EDGE, markersize=7, linestyle="none", zorder=2)
-        handles.append(
-            (
-                Patch(facecolor=THREAT_FACE, edgecolor=THREAT_EDGE, alpha=0.6),
-                Line2D([], [], marker=THREAT_MARKER, color=THREAT_EDGE, linestyle="none", markersize=7),
-            )
-        )
-    return handles
-
-
 def plot_trajectories(
     result,
     ax: Axes | None = None,
@@ -386,19 +370,39 @@ def plot_trajectories(
     Paths are coloured per team (:data:`TEAM_COLORS`); start positions are crosses; final
     positions carry the marker and colour (:data:`SENSOR_STYLE`) of the sensor each UAV
     reported last; true emitters are black stars; threats are grey discs of radius ``kappa``
-    (eq. 19) with a cross at the centre.
+    (eq. 19) with a diamond at the centre. Legend entries of things outside ``zoom`` are left out.
     """
     scenario = _scenario_of(result, scenario)
     idx = _indices(result, steps)
-    k_last = int(idx[-1])
+    k_first, k_last = int(idx[0]), int(idx[-1])
     team_ids = _team_indices(result, teams)
+    z = None
+    if zoom is not None:
+        z = np.array(zoom, dtype=float)
+        if z.shape != (4,) or not np.all(np.isfinite(z)) or not (z[0] < z[1] and z[2] < z[3]):
+            raise ValueError(f"zoom must be (x0, x1, y0, y1) km with x0 < x1 and y0 < y1, got {zoom!r}")
     ax = _map_axes(ax)
+    dt = float(scenario.dt)
 
-    handles: list = []
-    labels: list[str] = []
-    threat_handles = _draw_threats(ax, scenario)
+    def visible(points_km, radius_km=0.0) -> bool:
+        """Whether any of these points (or discs) reaches into the zoom window."""
+        if z is None:
+            return True
+        p = np.reshape(points_km, (-1, 2))
+        return bool(np.any((p[:, 0] + radius_km >= z[0]) & (p[:, 0] - radius_km <= z[1]) & (p[:, 1] + radius_km >= z[2]) & (p[:, 1] - radius_km <= z[3])))
+
+    entries: list[tuple[object, str]] = []
+
+    # threats: grey discs of radius kappa, a marker at the centre
+    centers, kappas = scenario.threat_centers / KM, scenario.threat_kappas / KM
+    for c, kappa in zip(centers, kappas):
+        ax.add_patch(Circle(c, kappa, facecolor=THREAT_FACE, edgecolor=THREAT_EDGE, alpha=0.6, lw=1.0, zorder=1))
+    if len(centers):
+        ax.plot(centers[:, 0], centers[:, 1], THREAT_MARKER, color=THREAT_EDGE, markersize=7, linestyle="none", zorder=2)
+    threats_seen = len(centers) and any(visible(c, kappa) for c, kappa in zip(centers, kappas))
 
     kinds_shown: list[str] = []
+    starts, emitters = [], []
     for i in team_ids:
         color = team_color(i)
         uavs = np.flatnonzero(result.team_of_uav == i)
@@ -406,35 +410,40 @@ def plot_trajectories(
             xy = result.positions[idx, u] / KM
             ax.plot(xy[:, 0], xy[:, 1], color=color, lw=1.2, zorder=3)
             ax.plot(xy[0, 0], xy[0, 1], START_MARKER, color=color, markersize=7, mew=1.5, zorder=4)
+            starts.append(xy[0])
             kind = str(result.sensors[k_last, u])
             style = SENSOR_STYLE[kind]
             ax.plot(xy[-1, 0], xy[-1, 1], style["marker"], mfc=style["color"], mec="k", mew=0.8, markersize=9, zorder=5)
-            if kind not in kinds_shown:
+            if kind not in kinds_shown and visible(xy[-1]):
                 kinds_shown.append(kind)
-        handles.append(Line2D([], [], color=color, lw=1.5))
-        labels.append(f"{_team_label(scenario, i)} path")
-        ax.plot(*(result.emitters[i] / KM), **EMITTER_STYLE)
+        entries.append((Line2D([], [], color=color, lw=1.5), f"{_team_label(scenario, i)} path"))
+        s_km = result.emitters[i] / KM
+        emitters.append(s_km)
+        ax.plot(*s_km, **EMITTER_STYLE)
         if show_bearings:
-            s_km = result.emitters[i] / KM
             for u in uavs:
                 p_km = result.positions[k_last, u] / KM
                 ax.plot([s_km[0], p_km[0]], [s_km[1], p_km[1]], ":", color="0.25", lw=1.0, zorder=4)
 
-    handles.append(Line2D([], [], marker=START_MARKER, color="0.3", linestyle="none", markersize=7, mew=1.5))
-    labels.append("start")
-    for kind in ("AOA", "TDOA", "SC"):
+    if visible(starts):
+        label = "start" if k_first == 0 else f"start of window (t = {k_first * dt:.0f} s)"
+        entries.append((Line2D([], [], marker=START_MARKER, color="0.3", linestyle="none", markersize=7, mew=1.5), label))
+    for kind in SENSOR_STYLE:
         if kind in kinds_shown:
-            s = SENSOR_STYLE[kind]
-            handles.append(Line2D([], [], marker=s["marker"], mfc=s["color"], mec="k", linestyle="none", markersize=9))
-            labels.append(f"final position, {s['label']}")
-    handles.append(Line2D([], [], **{**EMITTER_STYLE, "zorder": None}))
-    labels.append("true emitter")
+            st = SENSOR_STYLE[kind]
+            entries.append(
+                (
+                    Line2D([], [], marker=st["marker"], mfc=st["color"], mec="k", linestyle="none", markersize=9),
+                    f"UAV at t = {k_last * dt:.0f} s, {st['label']}",
+                )
+            )
+    if visible(emitters):
+        entries.append((Line2D([], [], **{**EMITTER_STYLE, "zorder": None}), "true emitter"))
     if show_bearings:
-        handles.append(Line2D([], [], linestyle=":", color="0.25", lw=1.0))
-        labels.append("emitter to final UAV")
+        entries.append((Line2D([], [], linestyle=":", color="0.25", lw=1.0), f"emitter to UAV at t = {k_last * dt:.0f} s"))
 
     if show_estimates or show_ellipses:
-        estimates = result.estimates[k_last]
+        estimates = result.estimates[k_last] / KM
         ellipses = {}
         if show_ellipses:
             for i in team_ids:
@@ -448,7 +457,7 @@ def plot_trajectories(
                 ellipse_scale = auto_ellipse_scale(biggest, target)
         for i in team_ids:
             color = team_color(i)
-            est = estimates[i] / KM
+            est = estimates[i]
             if show_estimates:
                 ax.plot(est[0], est[1], ESTIMATE_MARKER, color=color, markersize=13, mew=2.0, zorder=7)
                 ax.add_patch(
@@ -469,32 +478,43 @@ def plot_trajectories(
                         zorder=2,
                     )
                 )
-        if show_estimates:
-            handles.append(Line2D([], [], marker=ESTIMATE_MARKER, color="0.3", linestyle="none", markersize=11, mew=2.0))
-            labels.append("final estimate")
-            handles.append(Line2D([], [], linestyle="--", color="0.3", lw=1.2))
-            labels.append("hard radius $d$ around estimate")
-        if ellipses:
-            handles.append(Patch(facecolor="0.5", edgecolor="0.3", alpha=0.5))
-            labels.append(rf"1$\sigma$ error ellipse (CRLB) {_superscript_power(ellipse_scale)}")
-    if threat_handles:
-        handles.extend(threat_handles)
-        labels.append(r"threat, radius $\kappa$")
+        radii = [scenario.teams[i].hard_radius / KM for i in team_ids]
+        if show_estimates and visible(estimates[team_ids]):
+            entries.append(
+                (Line2D([], [], marker=ESTIMATE_MARKER, color="0.3", linestyle="none", markersize=11, mew=2.0), f"estimate at t = {k_last * dt:.0f} s")
+            )
+        if show_estimates and any(visible(estimates[i], r) for i, r in zip(team_ids, radii)):
+            entries.append((Line2D([], [], linestyle="--", color="0.3", lw=1.2), "hard radius $d$ around estimate"))
+        if ellipses and visible(estimates[list(ellipses)]):
+            entries.append(
+                (
+                    Patch(facecolor="0.5", edgecolor="0.3", alpha=0.5),
+                    rf"1$\sigma$ error ellipse (CRLB) {_superscript_power(ellipse_scale)}",
+                )
+            )
+    if threats_seen:
+        entries.append(
+            (
+                (
+                    Patch(facecolor=THREAT_FACE, edgecolor=THREAT_EDGE, alpha=0.6),
+                    Line2D([], [], marker=THREAT_MARKER, color=THREAT_EDGE, linestyle="none", markersize=7),
+                ),
+                r"threat, radius $\kappa$",
+            )
+        )
 
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("east (km)")
     ax.set_ylabel("north (km)")
     ax.grid(True, alpha=0.3)
-    if zoom is not None:
-        z = np.array(zoom, dtype=float)
-        if z.shape != (4,) or not np.all(np.isfinite(z)) or not (z[0] < z[1] and z[2] < z[3]):
-            raise ValueError(f"zoom must be (x0, x1, y0, y1) km with x0 < x1 and y0 < y1, got {zoom!r}")
+    if z is not None:
         ax.set_xlim(z[0], z[1])
         ax.set_ylim(z[2], z[3])
     else:
         ax.autoscale_view()
         ax.margins(0.04)
     if legend:
+        handles, labels = [h for h, _ in entries], [l for _, l in entries]
         if isinstance(legend, str):
             ax.legend(handles, labels, loc=legend, fontsize="small", framealpha=0.9)
         else:
@@ -550,7 +570,7 @@ def plot_metrics(
     metrics : sequence of {"area_1sigma", "crlb_trace", "squared_error"}
         Which panels, in order (:data:`METRICS`).
     mark_switches : bool
-        Draw a thin vertical line in the team's colour wherever its sensor combination changes.
+        Draw a dashed vertical line in the team's colour wherever its sensor combination changes.
 
     Returns
     -------
@@ -583,7 +603,7 @@ def plot_metrics(
                 a.plot(t, _positive(getattr(result, field)[:, i]), color=color, label=label)
             if mark_switches:
                 for ts in _switch_times(result, i):
-                    a.axvline(ts, color=color, lw=0.5, alpha=0.4, zorder=0)
+                    a.axvline(ts, color=color, lw=1.0, alpha=0.7, linestyle=(0, (4, 3)), zorder=0)
         a.set_yscale("log")
         a.set_ylabel(ylabel)
         a.set_title(title, fontsize="medium")
@@ -782,8 +802,8 @@ def animate_trajectories(
     zoom = _extent(result, scenario, team_ids)
     dt = float(scenario.dt)
 
-    fig = plt.figure(figsize=(8.5, 6.0))
-    ax = fig.add_axes((0.08, 0.1, 0.55, 0.8))
+    fig = plt.figure(figsize=(7.6, 6.0))
+    ax = fig.add_axes((0.09, 0.09, 0.6, 0.83))  # the legend goes right of the axes
     tmp = _temporary_beside(path)
     try:
         writer = PillowWriter(fps=fps)

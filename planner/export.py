@@ -1,0 +1,265 @@
+"""Mission export: the planned paths as geodetic waypoints for an autopilot or a map.
+
+A saved result (``uavplan run``) holds every UAV's path in the local east-north frame, in
+metres. Given the geodetic origin of that frame, :func:`export` writes
+
+* ``qgc-wpl``: one QGroundControl ``QGC WPL 110`` mission file per UAV
+  (``uav_00.waypoints``, ``uav_01.waypoints``, ...), loadable by QGroundControl, Mission
+  Planner and pymavlink's ``mavwp.MAVWPLoader``. Item 0 is the home position (the origin,
+  frame 0 = global, absolute altitude); then one ``MAV_CMD_NAV_WAYPOINT`` (16) per kept
+  step, in frame 3 (global, altitude relative to home) at the flight altitude.
+* ``geojson``: one ``mission.geojson`` FeatureCollection with a LineString per UAV
+  (properties ``uav``, ``team``, ``team_name``, ``sensors``) and Point features for the
+  true emitters, the final estimates and the threats.
+
+Geodesy is pymap3d's (WGS 84): a waypoint is the point at geodetic height
+``origin_alt + altitude`` whose east and north components in the ENU frame of the origin
+(:func:`pymap3d.geodetic2enu`) are the planned local coordinates. So
+``geodetic2enu(lat, lon, origin_alt + altitude, *origin)[:2]`` gives the planned east-north
+metres back exactly (to round-off); heights (``enu`` up) drop with the earth's curvature
+away from the origin, as they should for a UAV flying at constant height above home. Ground
+features (emitters, threats) are placed the same way at the origin's height.
+
+Examples
+--------
+>>> export("out/fig1a", origin=(47.3977, 8.5456, 408.0), fmt="qgc-wpl")   # doctest: +SKIP
+[PosixPath('out/fig1a/uav_00.waypoints'), ...]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ._atomic import atomic_write_text
+
+__all__ = ["FORMATS", "DEFAULT_EVERY", "DEFAULT_ALTITUDE", "export", "local_to_geodetic", "parse_origin", "waypoint_indices"]
+
+FORMATS = ("qgc-wpl", "geojson")
+DEFAULT_EVERY = 10
+"""Keep every 10th step (300 m apart at 30 m/s and 1 s steps), plus the last one."""
+DEFAULT_ALTITUDE = 100.0
+"""m above the home position (the origin)."""
+
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+
+
+def parse_origin(text: str) -> tuple[float, float, float]:
+    """``"LAT,LON[,ALT]"`` (degrees, degrees, metres) as a validated tuple.
+
+    >>> parse_origin("47.3977, 8.5456")
+    (47.3977, 8.5456, 0.0)
+    """
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) not in (2, 3):
+        raise ValueError(f"origin must be LAT,LON or LAT,LON,ALT (degrees, degrees, m), got {text!r}")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"origin must be LAT,LON or LAT,LON,ALT with numbers, got {text!r}") from None
+    return _check_origin(values + [0.0] * (3 - len(values)))
+
+
+def _check_origin(origin) -> tuple[float, float, float]:
+    if isinstance(origin, str) or not isinstance(origin, Sequence) or len(origin) not in (2, 3):
+        raise ValueError(f"origin must be (lat_deg, lon_deg) or (lat_deg, lon_deg, alt_m), got {origin!r}")
+    try:
+        lat, lon, alt = (float(v) for v in (list(origin) + [0.0])[:3])
+    except (TypeError, ValueError):
+        raise ValueError(f"origin must hold numbers (lat_deg, lon_deg[, alt_m]), got {origin!r}") from None
+    if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
+        raise ValueError(f"origin latitude must be in [-90, 90] degrees, got {lat}")
+    if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
+        raise ValueError(f"origin longitude must be in [-180, 180] degrees, got {lon}")
+    if not math.isfinite(alt):
+        raise ValueError(f"origin altitude must be finite (m), got {alt}")
+    return lat, lon, alt
+
+
+def local_to_geodetic(points, origin, height: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Geodetic coordinates of local east-north points at ``height`` above the origin.
+
+    Parameters
+    ----------
+    points : (n, 2) array, m
+        East, north in the ENU frame of ``origin``.
+    origin : (lat_deg, lon_deg, alt_m)
+    height : float, m
+        Height of the points above the origin's ellipsoidal height.
+
+    Returns
+    -------
+    lat, lon : (n,) ndarray, deg
+    alt : (n,) ndarray, m
+        Ellipsoidal height, ``origin alt + height`` for every point.
+
+    Notes
+    -----
+    The ENU "up" that brings a point to the requested height is found by a fixed-point
+    iteration on :func:`pymap3d.enu2geodetic` (it converges in a few steps: the height
+    changes by ``cos`` of the small angle between the two verticals per metre of up).
+    """
+    import pymap3d
+
+    lat0, lon0, alt0 = _check_origin(origin)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points must be finite")
+    target = alt0 + float(height)
+    up = np.full(pts.shape[0], float(height))
+    for _ in range(50):
+        lat, lon, alt = pymap3d.enu2geodetic(pts[:, 0], pts[:, 1], up, lat0, lon0, alt0)
+        miss = target - np.asarray(alt, dtype=float)
+        if np.all(np.abs(miss) < 1e-9):
+            break
+        up = up + miss
+    return np.asarray(lat, dtype=float), np.asarray(lon, dtype=float), np.full(pts.shape[0], target)
+
+
+def waypoint_indices(steps: int, every: int) -> np.ndarray:
+    """Step indices kept: ``0, every, 2 every, ...`` and always the last one (``steps``)."""
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise ValueError(f"every must be a whole number >= 1, got {every!r}")
+    ks = np.arange(0, steps + 1, int(every))
+    if ks[-1] != steps:
+        ks = np.append(ks, steps)
+    return ks
+
+
+def _number(value: float) -> str:
+    return repr(float(value))  # shortest text that reads back to the same double
+
+
+def _wpl_text(home: tuple[float, float, float], lat, lon, altitude: float) -> str:
+    lines = ["QGC WPL 110"]
+    row = "{}\t{}\t{}\t{}\t0\t0\t0\t0\t{}\t{}\t{}\t1"
+    lines.append(row.format(0, 1, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, _number(home[0]), _number(home[1]), _number(home[2])))
+    for i, (la, lo) in enumerate(zip(lat, lon), start=1):
+        lines.append(
+            row.format(i, 0, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT, _number(la), _number(lo), _number(altitude))
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _sensor_list(column: np.ndarray) -> list[str]:
+    seen: list[str] = []
+    for kind in column.tolist():
+        if kind and kind not in seen:
+            seen.append(kind)
+    return seen
+
+
+def export(
+    result_dir,
+    origin,
+    fmt: str = "qgc-wpl",
+    out_dir=None,
+    *,
+    every: int = DEFAULT_EVERY,
+    altitude: float = DEFAULT_ALTITUDE,
+) -> list[Path]:
+    """Write a saved result's paths as geodetic missions.
+
+    Parameters
+    ----------
+    result_dir : path or SimulationResult
+        A directory written by :meth:`SimulationResult.save` / ``uavplan run`` (or the result).
+    origin : (lat_deg, lon_deg[, alt_m]) or "LAT,LON[,ALT]"
+        Geodetic position of the local frame's origin (WGS 84; altitude ellipsoidal, m).
+    fmt : {"qgc-wpl", "geojson"}
+    out_dir : path, optional
+        Where to write; default ``result_dir`` (required when passing a result object).
+    every : int
+        Keep every ``every``-th step (and the last).
+    altitude : float, m
+        Flight altitude above the origin (home).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from .simulation import SimulationResult
+
+    if fmt not in FORMATS:
+        raise ValueError(f"fmt must be one of {FORMATS}, got {fmt!r}")
+    origin = parse_origin(origin) if isinstance(origin, str) else _check_origin(origin)
+    if not (isinstance(altitude, (int, float)) and not isinstance(altitude, bool) and math.isfinite(altitude)):
+        raise ValueError(f"altitude must be a finite number of metres, got {altitude!r}")
+    if isinstance(result_dir, SimulationResult):
+        result = result_dir
+        if out_dir is None:
+            raise ValueError("out_dir is required when exporting a SimulationResult object")
+    else:
+        result = SimulationResult.load(result_dir)
+    out = Path(out_dir if out_dir is not None else result_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ks = waypoint_indices(result.steps, every)
+    positions = np.asarray(result.positions, dtype=float)
+    U = positions.shape[1]
+    written: list[Path] = []
+    if fmt == "qgc-wpl":
+        for u in range(U):
+            lat, lon, _ = local_to_geodetic(positions[ks, u, :], origin, altitude)
+            path = out / f"uav_{u:02d}.waypoints"
+            atomic_write_text(path, _wpl_text(origin, lat, lon, float(altitude)))
+            written.append(path)
+        return written
+
+    scenario = result.scenario
+    team_names = [t.name for t in scenario.teams] if scenario is not None else []
+    features = []
+    for u in range(U):
+        lat, lon, alt = local_to_geodetic(positions[ks, u, :], origin, altitude)
+        team = int(result.team_of_uav[u])
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "LineString", "coordinates": [[lo, la, h] for la, lo, h in zip(lat.tolist(), lon.tolist(), alt.tolist())]},
+                "properties": {
+                    "kind": "path",
+                    "uav": u,
+                    "team": team,
+                    "team_name": team_names[team] if team < len(team_names) else "",
+                    "sensors": _sensor_list(np.asarray(result.sensors)[:, u]),
+                    "altitude_above_home_m": float(altitude),
+                    "steps": [int(k) for k in ks],
+                },
+            }
+        )
+
+    def point(xy, **properties):
+        la, lo, h = (float(v[0]) for v in local_to_geodetic(np.asarray(xy, dtype=float)[None], origin, 0.0))
+        return {"type": "Feature", "geometry": {"type": "Point", "coordinates": [lo, la, h]}, "properties": properties}
+
+    final_error = np.sqrt(result.squared_error[-1])
+    for i, emitter in enumerate(np.asarray(result.emitters, dtype=float)):
+        name = team_names[i] if i < len(team_names) else ""
+        features.append(point(emitter, kind="emitter", team=i, team_name=name))
+        estimate_properties = {"kind": "estimate", "team": i, "team_name": name, "step": int(result.steps)}
+        if np.isfinite(final_error[i]):
+            estimate_properties["error_m"] = float(final_error[i])
+        features.append(point(result.estimates[-1, i], **estimate_properties))
+    if scenario is not None:
+        for j, threat in enumerate(scenario.threats):
+            features.append(point(threat.center, kind="threat", threat=j, kappa_m=float(threat.kappa)))
+    document = {
+        "type": "FeatureCollection",
+        "features": features,
+        "properties": {
+            "origin": {"lat_deg": origin[0], "lon_deg": origin[1], "alt_m": origin[2]},
+            "every": int(every),
+            "source": os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None,
+        },
+    }
+    path = out / "mission.geojson"
+    atomic_write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
+    written.append(path)
+    return written

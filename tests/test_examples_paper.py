@@ -1,0 +1,79 @@
+"""The paper examples (examples/paper_fig1.py, paper_fig2.py) run end to end at small size."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from PIL import Image  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def load_example(name: str):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def assert_images(paths):
+    for path in paths:
+        path = Path(path)
+        assert path.read_bytes()[:8] == PNG_SIGNATURE, path
+        with Image.open(path) as im:
+            assert im.width > 400 and im.height > 300, (path, im.size)
+
+
+def test_paper_fig1_runs_end_to_end(tmp_path, capsys):
+    example = load_example("paper_fig1")
+    out = example.main(show=False, steps=40, out_dir=tmp_path)
+    names = ["fig1a.png", "fig1b.png", "fig1c.png", "fig1d.png", "fig1e.png"]
+    assert [Path(p).name for p in out["files"]] == names
+    assert sorted(p.name for p in tmp_path.iterdir()) == names  # and nothing else (no temporaries)
+    assert_images(out["files"])
+    assert set(out["separations"]) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed"}
+    for teams in out["separations"].values():
+        assert len(teams) == 2
+        for gaps in teams.values():
+            assert gaps.shape == (3,) and np.all(np.diff(gaps) >= 0) and gaps.sum() == pytest.approx(360.0)
+    assert out["closest_approach"]["distance"] > 0
+    printed = capsys.readouterr().out
+    assert "angular gaps" in printed and "closest approach" in printed
+
+
+def test_paper_fig2_runs_end_to_end(tmp_path, capsys):
+    example = load_example("paper_fig2")
+    out = example.main(show=False, steps=40, out_dir=tmp_path / "fig2")
+    assert [Path(p).name for p in out["files"]] == ["fig2.png", "fig2_paths.png"]
+    assert_images(out["files"])
+    result = out["result"]
+    assert result.steps == 40
+    for team, changes in out["changes"].items():
+        assert changes[0][0] == 0 and all(len(kinds) == 3 for _, kinds in changes)
+    assert "team 1" in capsys.readouterr().out
+
+
+def test_paper_fig2_command_line(tmp_path):
+    # PYTHONPATH makes the run independent of how uavplan is installed (editable or not).
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLES / "paper_fig2.py"), "--steps", "5", "--out", str(tmp_path), "--no-show"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "fig2.png").is_file() and (tmp_path / "fig2_paths.png").is_file()

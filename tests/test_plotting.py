@@ -1,0 +1,382 @@
+"""planner.plotting: every figure on small closed-loop runs, the files it writes, its helpers."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.colors import to_hex, to_rgba  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Ellipse  # noqa: E402
+from PIL import Image, ImageSequence  # noqa: E402
+
+from models import hybrid_fim  # noqa: E402
+from planner import load_scenario, simulate  # noqa: E402
+from planner.plotting import (  # noqa: E402
+    SENSOR_STYLE,
+    TEAM_COLORS,
+    angular_separations,
+    animate_trajectories,
+    auto_ellipse_scale,
+    closest_approach,
+    cumulative_fim,
+    error_ellipse,
+    plot_allocation,
+    plot_comparison,
+    plot_metrics,
+    plot_trajectories,
+    save_figure,
+)
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+STEPS = 30
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    """Team 1 SC, SC, AOA; team 2 TDOA, TDOA, AOA: all three kinds on one map."""
+    return simulate(load_scenario(SCENARIOS / "fig1e_mixed.toml"), steps=STEPS, seed=0)
+
+
+@pytest.fixture(scope="module")
+def dynamic():
+    """Both teams allocate their sensors every step (eq. 21); long enough to switch once."""
+    return simulate(load_scenario(SCENARIOS / "fig2_dynamic.toml"), steps=600, seed=0)
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    yield
+    plt.close("all")
+
+
+def markers_of(ax: Axes) -> list:
+    """Lines drawn as single markers (no connecting line)."""
+    return [ln for ln in ax.get_lines() if ln.get_linestyle() in ("None", "none", "") and len(ln.get_xdata()) == 1]
+
+
+def same_color(a, b) -> bool:
+    return np.allclose(to_rgba(a), to_rgba(b))
+
+
+# --------------------------------------------------------------------------------------------
+# style
+
+
+def test_one_distinct_style_per_sensor_kind():
+    assert set(SENSOR_STYLE) == {"AOA", "TDOA", "SC"}
+    colors = [to_hex(s["color"]) for s in SENSOR_STYLE.values()]
+    markers = [s["marker"] for s in SENSOR_STYLE.values()]
+    assert len(set(colors)) == 3 and len(set(markers)) == 3
+    # team path colours never look like a sensor colour
+    assert not set(colors) & {to_hex(c) for c in TEAM_COLORS}
+
+
+# --------------------------------------------------------------------------------------------
+# trajectories
+
+
+def test_plot_trajectories_draws_a_labelled_equal_aspect_map(mixed):
+    ax = plot_trajectories(mixed)
+    assert isinstance(ax, Axes)
+    assert ax.get_aspect() == 1.0
+    assert "km" in ax.get_xlabel() and "km" in ax.get_ylabel()
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "true emitter" in labels
+    assert any(r"\times 10^" in l and "ellipse" in l for l in labels)  # the magnification is stated
+    # one path per UAV in its team's colour
+    paths = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == STEPS + 1]
+    assert len(paths) == mixed.positions.shape[1]
+    for ln in paths:
+        u = int(np.flatnonzero(np.isclose(mixed.positions[:, :, 0] / 1e3, ln.get_xdata()[:, None]).all(axis=0))[0])
+        assert same_color(ln.get_color(), TEAM_COLORS[mixed.team_of_uav[u]])
+    # the map shows all of the run (km)
+    x0, x1 = ax.get_xlim()
+    assert x0 <= mixed.positions[..., 0].min() / 1e3 and x1 >= mixed.positions[..., 0].max() / 1e3
+
+
+def test_final_positions_carry_the_style_of_the_last_sensor(mixed):
+    ax = plot_trajectories(mixed, legend=False)
+    final = mixed.positions[-1] / 1e3
+    for u, kind in enumerate(mixed.sensors[-1]):
+        style = SENSOR_STYLE[str(kind)]
+        hits = [
+            m
+            for m in markers_of(ax)
+            if np.allclose([m.get_xdata()[0], m.get_ydata()[0]], final[u]) and m.get_marker() == style["marker"]
+        ]
+        assert hits and same_color(hits[0].get_markerfacecolor(), style["color"])
+    # and the legend uses the same styles
+    ax = plot_trajectories(mixed)
+    legend = ax.get_legend()
+    for handle, text in zip(legend.legend_handles, legend.get_texts()):
+        for kind, style in SENSOR_STYLE.items():
+            if text.get_text().endswith(f", {kind}"):
+                assert handle.get_marker() == style["marker"] and same_color(handle.get_markerfacecolor(), style["color"])
+
+
+def test_zoom_steps_and_teams(mixed):
+    ax = plot_trajectories(mixed, zoom=(30, 40, 10, 20), steps=slice(5, 20), teams=[0])
+    assert ax.get_xlim() == (30, 40) and ax.get_ylim() == (10, 20)
+    paths = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == 15]
+    assert len(paths) == 3  # team 1 only, indices 5..19
+    np.testing.assert_allclose(paths[0].get_xdata(), mixed.positions[5:20, 0, 0] / 1e3)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "start of window (t = 5 s)" in labels
+    assert "true emitter" not in labels  # both emitters are outside the zoom
+    ax = plot_trajectories(mixed, steps=10, show_estimates=False, show_ellipses=False, legend="upper left")
+    n_threats = len(mixed.scenario.threats)
+    assert all(len(ln.get_xdata()) in (1, 2, 11, n_threats) for ln in ax.get_lines())
+    assert not [p for p in ax.patches if type(p) is Ellipse]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"zoom": (1, 0, 0, 1)}, "zoom"),
+        ({"zoom": (0, 1, 0)}, "zoom"),
+        ({"steps": STEPS + 1}, "steps"),
+        ({"steps": slice(5, 5)}, "steps"),
+        ({"teams": [2]}, "teams"),
+    ],
+)
+def test_plot_trajectories_rejects_bad_arguments(mixed, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        plot_trajectories(mixed, **kwargs)
+
+
+def test_a_result_without_scenario_needs_one(mixed):
+    bare = dataclasses.replace(mixed, scenario=None)
+    with pytest.raises(ValueError, match="scenario"):
+        plot_trajectories(bare)
+    assert isinstance(plot_trajectories(bare, scenario=mixed.scenario), Axes)
+
+
+# --------------------------------------------------------------------------------------------
+# information and error ellipses
+
+
+@pytest.mark.parametrize("fixture", ["mixed", "dynamic"])
+def test_cumulative_fim_is_the_sum_of_per_step_fims(fixture, request):
+    result = request.getfixturevalue(fixture)
+    noise = result.scenario.noise
+    for team in range(2):
+        uavs = result.team_of_uav == team
+        k = result.steps // 2
+        expected = sum(
+            hybrid_fim(result.positions[j, uavs], tuple(result.sensors[j, uavs]), result.emitters[team], noise)
+            for j in range(k + 1)
+        )
+        F = cumulative_fim(result, team, k)
+        np.testing.assert_allclose(F, expected, rtol=1e-10)
+        # and agrees with what the simulation recorded
+        F_end = cumulative_fim(result, team)
+        assert math.pi / math.sqrt(np.linalg.det(F_end)) == pytest.approx(result.area_1sigma[-1, team], rel=1e-8)
+        assert np.trace(np.linalg.inv(F_end)) == pytest.approx(result.crlb_trace[-1, team], rel=1e-8)
+
+
+def test_error_ellipse_recovers_a_known_ellipse():
+    a, b, angle = 300.0, 40.0, math.radians(35.0)
+    R = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    crlb = R @ np.diag([a**2, b**2]) @ R.T
+    got_a, got_b, got_angle = error_ellipse(np.linalg.inv(crlb), scale=10.0)
+    assert got_a == pytest.approx(10 * a) and got_b == pytest.approx(10 * b)
+    assert got_angle == pytest.approx(angle)
+    assert math.pi * got_a * got_b == pytest.approx(math.pi * math.sqrt(np.linalg.det(crlb)) * 100.0)
+    with pytest.raises(ValueError, match="positive definite"):
+        error_ellipse(np.diag([1.0, 0.0]))
+    with pytest.raises(ValueError, match="scale"):
+        error_ellipse(np.eye(2), scale=0.0)
+
+
+def test_drawn_ellipses_have_the_stated_magnified_area(mixed):
+    scale = 2.0e4
+    ax = plot_trajectories(mixed, ellipse_scale=scale)
+    ellipses = [p for p in ax.patches if type(p) is Ellipse]
+    assert len(ellipses) == 2
+    for team, patch in enumerate(ellipses):
+        crlb = np.linalg.inv(cumulative_fim(mixed, team))
+        area_km2 = math.pi * patch.width * patch.height / 4.0
+        expected = math.pi * math.sqrt(np.linalg.det(crlb)) * scale**2 / 1e6
+        assert area_km2 == pytest.approx(expected, rel=1e-9)
+        assert area_km2 == pytest.approx(mixed.area_1sigma[-1, team] * scale**2 / 1e6, rel=1e-8)
+        np.testing.assert_allclose(patch.center, mixed.estimates[-1, team] / 1e3)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any("2e+04" in l for l in labels)
+
+
+def test_auto_ellipse_scale_is_a_power_of_ten_that_fits():
+    scale = auto_ellipse_scale(1.3e-3, 1600.0)
+    assert math.log10(scale) == pytest.approx(round(math.log10(scale)))
+    assert 160.0 < 1.3e-3 * scale <= 1600.0
+    assert auto_ellipse_scale(5e3, 1600.0) == 1.0
+    assert auto_ellipse_scale(math.inf, 1600.0) == 1.0
+
+
+# --------------------------------------------------------------------------------------------
+# geometry helpers
+
+
+def with_positions(result, k, team, bearings_deg, radius=5e3):
+    P = result.positions.copy()
+    uavs = np.flatnonzero(result.team_of_uav == team)
+    th = np.radians(bearings_deg)
+    P[k, uavs] = result.emitters[team] + radius * np.column_stack([np.cos(th), np.sin(th)])
+    return dataclasses.replace(result, positions=P)
+
+
+@pytest.mark.parametrize(
+    "bearings, gaps",
+    [((10, 130, 250), (120, 120, 120)), ((350, 50, 110), (60, 60, 240)), ((0, 90, 180), (90, 90, 180))],
+)
+def test_angular_separations(mixed, bearings, gaps):
+    result = with_positions(mixed, -1, 1, bearings, radius=8e3)
+    got = angular_separations(result, 1)
+    np.testing.assert_allclose(got, gaps, atol=1e-9)
+    assert got.sum() == pytest.approx(360.0)
+    # index k is honoured; other indices are untouched
+    result = with_positions(mixed, 3, 0, bearings)
+    np.testing.assert_allclose(angular_separations(result, 0, 3), gaps, atol=1e-9)
+    with pytest.raises(ValueError, match="k must"):
+        angular_separations(result, 0, STEPS + 1)
+
+
+def test_closest_approach_matches_brute_force(mixed):
+    P = mixed.positions.copy()
+    P[17, 4] = P[17, 1] + [30.0, 40.0]  # team 2's UAV 2, 50 m from team 1's UAV 2
+    result = dataclasses.replace(mixed, positions=P)
+    near = closest_approach(result)
+    assert near["k"] == 17 and near["uavs"] == (1, 4) and near["distance"] == pytest.approx(50.0)
+    np.testing.assert_allclose(near["midpoint"], P[17, 1] + [15.0, 20.0])
+    best = min(
+        np.hypot(*(mixed.positions[k, u] - mixed.positions[k, v]))
+        for k in range(STEPS + 1)
+        for u in range(3)
+        for v in range(3, 6)
+    )
+    assert closest_approach(mixed, teams=(0, 1))["distance"] == pytest.approx(best)
+    with pytest.raises(ValueError, match="two different teams"):
+        closest_approach(mixed, teams=(1, 1))
+
+
+# --------------------------------------------------------------------------------------------
+# metrics, allocation, comparison
+
+
+def test_plot_metrics(mixed):
+    axes = plot_metrics(mixed)
+    assert axes.shape == (3,) and all(isinstance(a, Axes) for a in axes)
+    assert all(a.get_yscale() == "log" and "m$^2$" in a.get_ylabel() for a in axes)
+    assert axes[-1].get_xlabel() == "time (s)"
+    np.testing.assert_allclose(axes[0].get_lines()[0].get_ydata(), mixed.area_1sigma[:, 0])
+    axes = plot_metrics(mixed, metrics=("squared_error", "area_1sigma"), teams=[1])
+    assert len(axes) == 2
+    np.testing.assert_allclose(axes[0].get_lines()[0].get_ydata(), mixed.squared_error[:, 1])
+    with pytest.raises(ValueError, match="metrics"):
+        plot_metrics(mixed, metrics=("mse",))
+    with pytest.raises(ValueError, match="axes"):
+        plot_metrics(mixed, axes=[plt.gca()])
+
+
+def bars_of(ax: Axes):
+    """(row centre, colour, total length) of every broken_barh collection."""
+    out = []
+    for coll in ax.collections:
+        for path, color in zip(coll.get_paths(), np.broadcast_to(coll.get_facecolor(), (len(coll.get_paths()), 4))):
+            v = path.vertices
+            out.append((round(float(v[:, 1].mean())), to_hex(color), float(v[:, 0].max() - v[:, 0].min())))
+    return out
+
+
+def test_plot_allocation_uses_the_sensor_colours(dynamic):
+    ax = plot_allocation(dynamic)
+    assert isinstance(ax, Axes)
+    assert len(ax.get_yticks()) == 6  # both teams are dynamic
+    bars = bars_of(ax)
+    sensor_colors = {to_hex(s["color"]): k for k, s in SENSOR_STYLE.items()}
+    assert {c for _, c, _ in bars} <= set(sensor_colors)
+    duration = (dynamic.steps + 1) * dynamic.scenario.dt
+    for row in range(6):
+        assert sum(length for r, _, length in bars if r == row) == pytest.approx(duration)
+        # the colour of each bar is the sensor reported then
+        reported = {to_hex(SENSOR_STYLE[str(k)]["color"]) for k in dynamic.sensors[:, row]}
+        assert {c for r, c, _ in bars if r == row} == reported
+    assert {t.get_text() for t in ax.get_legend().get_texts()} <= set(SENSOR_STYLE)
+
+
+def test_plot_allocation_of_fixed_teams_shows_every_team(mixed):
+    ax = plot_allocation(mixed)
+    assert len(ax.get_yticks()) == 6
+    assert len({c for _, c, _ in bars_of(ax)}) == 3
+
+
+def test_plot_comparison(mixed):
+    other = simulate(mixed.scenario, steps=STEPS, seed=1)
+    fig = plot_comparison({"seed 0": mixed, "seed 1": other})
+    assert isinstance(fig, Figure)
+    maps, area = fig.axes[:2], fig.axes[2]
+    assert [a.get_title() for a in maps] == ["seed 0", "seed 1"]
+    assert area.get_yscale() == "log" and len(area.get_lines()) == 4  # 2 runs x 2 teams
+    # one ellipse magnification for both panels
+    scales = {next(t.get_text() for t in a.get_legend().get_texts() if "ellipse" in t.get_text()) for a in maps if a.get_legend()}
+    assert len(scales) == 1
+    with pytest.raises(ValueError, match="results"):
+        plot_comparison({})
+
+
+# --------------------------------------------------------------------------------------------
+# files
+
+
+def test_save_figure_writes_a_real_png_atomically(mixed, tmp_path):
+    ax = plot_trajectories(mixed)
+    target = tmp_path / "sub" / "map.png"
+    assert save_figure(ax, target, dpi=100) == target
+    assert target.read_bytes()[:8] == PNG_SIGNATURE
+    with Image.open(target) as im:
+        assert im.format == "PNG" and im.width > 400 and im.height > 300
+    image = matplotlib.image.imread(target)
+    assert image.ndim == 3 and image.std() > 0.05  # not a blank canvas
+    assert not plt.fignum_exists(ax.figure.number)
+    assert sorted(p.name for p in target.parent.iterdir()) == ["map.png"]  # no temporary left
+
+
+def test_save_figure_failure_keeps_the_old_file(tmp_path):
+    target = tmp_path / "fig.notaformat"
+    target.write_text("old")
+    fig, _ = plt.subplots()
+    with pytest.raises(ValueError):
+        save_figure(fig, target)
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig.notaformat"]
+    with pytest.raises(ValueError, match="suffix"):
+        save_figure(fig, tmp_path / "nosuffix")
+    with pytest.raises(TypeError, match="Figure"):
+        save_figure("figure", tmp_path / "x.png")
+
+
+def test_animation_has_the_requested_frames(mixed, tmp_path):
+    target = tmp_path / "run.gif"
+    assert animate_trajectories(mixed, target, frames=7, fps=5) == target
+    with Image.open(target) as im:
+        assert im.format == "GIF" and im.width >= 300
+        assert sum(1 for _ in ImageSequence.Iterator(im)) == 7
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.gif"]
+    # never more frames than time indices
+    animate_trajectories(mixed, target, frames=1000, dpi=40)
+    with Image.open(target) as im:
+        assert sum(1 for _ in ImageSequence.Iterator(im)) == STEPS + 1
+    with pytest.raises(ValueError, match="frames"):
+        animate_trajectories(mixed, target, frames=0)
+    with pytest.raises(ValueError, match="gif"):
+        animate_trajectories(mixed, tmp_path / "run.mp4")

@@ -1,0 +1,162 @@
+"""Saving and loading results: exact round trips, no pickle, atomic writes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import SimulationResult, load_scenario, simulate
+from planner._atomic import atomic_open, atomic_path, atomic_write_text, remove_stale_temporaries
+from planner.results_io import (
+    from_json_value,
+    load_result,
+    load_result_file,
+    result_summary,
+    save_result,
+    save_result_file,
+    to_json_value,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG2 = ROOT / "examples" / "scenarios" / "fig2_dynamic.toml"
+
+
+@pytest.fixture(scope="module")
+def result() -> SimulationResult:
+    res = simulate(load_scenario(FIG2), steps=12, seed=5)
+    # Make the string and metadata round trips non-trivial: statuses of several lengths
+    # and metadata values JSON does not hold natively.
+    status = np.array(["Solve_Succeeded", "", "Maximum_Iterations_Exceeded"] * 4)
+    metadata = dict(res.metadata, extra_tuple=(1, 2.5, "x"), extra_inf=math.inf, extra_array=np.arange(3.0), nested={"a": [1, None]})
+    return dataclasses.replace(res, solver_status=status, metadata=metadata)
+
+
+def assert_same_result(a: SimulationResult, b: SimulationResult) -> None:
+    for name in SimulationResult.array_fields():
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype, name
+        assert x.shape == y.shape, name
+        assert np.array_equal(x, y), name
+    assert set(a.metadata) == set(b.metadata)
+    for key, value in a.metadata.items():
+        if isinstance(value, np.ndarray):
+            assert np.array_equal(value, b.metadata[key]) and value.dtype == b.metadata[key].dtype
+        else:
+            assert b.metadata[key] == value and type(b.metadata[key]) is type(value), key
+    assert a.scenario == b.scenario
+
+
+def test_round_trip_is_exact(result, tmp_path):
+    result.save(tmp_path)
+    loaded = SimulationResult.load(tmp_path)
+    assert_same_result(result, loaded)
+
+
+def test_npz_holds_every_array_without_pickle(result, tmp_path):
+    save_result(result, tmp_path)
+    with np.load(tmp_path / "result.npz", allow_pickle=False) as data:
+        assert set(data.files) == set(SimulationResult.array_fields())
+        assert data["sensors"].dtype.kind == "U"
+        assert data["solver_status"].dtype.kind == "U"
+        assert data["positions"].shape == result.positions.shape
+
+
+def test_json_document(result, tmp_path):
+    save_result(result, tmp_path)
+    doc = json.loads((tmp_path / "result.json").read_text())  # strict JSON: no NaN/Infinity
+    assert doc["format"] == "uavplan-result"
+    assert set(doc["versions"]) == {"uavplan", "casadi", "numpy", "python"}
+    assert doc["seed"] == 5
+    summary = doc["summary"]
+    assert len(summary["final_rmse_m"]) == 2
+    assert summary["final_rmse_m"][0] == pytest.approx(float(result.rmse[-1, 0]))
+    assert summary["final_area_1sigma_m2"][1] == pytest.approx(float(result.area_1sigma[-1, 1]))
+    assert len(summary["min_distance_to_threats_m"]) == len(result.scenario.threats)
+    pos = result.positions
+    pair = min(np.hypot(*(pos[:, a] - pos[:, b]).T).min() for a in range(6) for b in range(a))
+    assert summary["min_distance_between_uavs_m"] == pytest.approx(pair)
+    assert summary["median_planning_time_s"] == pytest.approx(float(np.median(result.planning_time)))
+    assert doc["scenario"]["teams"][0]["sensors"] == "dynamic"
+    assert "Infinity" not in (tmp_path / "result.json").read_text()
+
+
+def test_object_string_arrays_are_stored_as_unicode(result, tmp_path):
+    res = dataclasses.replace(result, solver_status=result.solver_status.astype(object))
+    save_result(res, tmp_path)
+    loaded = load_result(tmp_path)
+    assert loaded.solver_status.dtype.kind == "U"
+    assert loaded.solver_status.tolist() == result.solver_status.tolist()
+
+
+def test_zero_steps_round_trip(tmp_path):
+    res = simulate(load_scenario(FIG2), steps=0)
+    res.save(tmp_path)
+    assert_same_result(res, SimulationResult.load(tmp_path))
+
+
+def test_single_file_round_trip(result, tmp_path):
+    path = save_result_file(result, tmp_path / "run.npz", extra={"campaign_id": "abc", "k": (1, 2)})
+    loaded, extra = load_result_file(path, scenario=result.scenario)
+    assert_same_result(result, loaded)
+    assert extra == {"campaign_id": "abc", "k": (1, 2)}
+    np.load(path, allow_pickle=False).close()
+
+
+def test_json_values_round_trip():
+    value = {"a": (1, (2.0, -math.inf)), "b": [math.nan, None, True], "c": np.array([[1, 2]], dtype=np.int32), "d": np.float64(0.1)}
+    back = from_json_value(json.loads(json.dumps(to_json_value(value), allow_nan=False)))
+    assert back["a"] == (1, (2.0, -math.inf))
+    assert math.isnan(back["b"][0]) and back["b"][1:] == [None, True]
+    assert back["c"].dtype == np.int32 and back["c"].tolist() == [[1, 2]]
+    assert back["d"] == 0.1
+    with pytest.raises(TypeError, match="metadata"):
+        to_json_value({"f": object()})
+
+
+def test_load_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="result.json"):
+        load_result(tmp_path)
+    (tmp_path / "result.json").write_text('{"format": "something else"}')
+    (tmp_path / "result.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match="not a uavplan result"):
+        load_result(tmp_path)
+
+
+def test_summary_without_threats_or_pairs(result):
+    summary = result_summary(result)
+    assert summary["steps"] == 12
+    assert summary["closest_uav_pair"] is not None and len(summary["closest_uav_pair"]) == 2
+
+
+# ---- atomic writes
+
+
+def test_atomic_write_replaces_whole(tmp_path):
+    path = tmp_path / "a.txt"
+    atomic_write_text(path, "old\n")
+    with pytest.raises(RuntimeError):
+        with atomic_open(path, "w") as fh:
+            fh.write("half of the new")
+            raise RuntimeError("writer died")
+    assert path.read_text() == "old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]  # temporary removed
+    atomic_write_text(path, "new\n")
+    assert path.read_text() == "new\n"
+
+
+def test_atomic_path_keeps_the_suffix_and_cleans_up(tmp_path):
+    target = tmp_path / "figure.png"
+    with atomic_path(target) as tmp:
+        assert tmp.parent == tmp_path and tmp.suffix == ".png" and tmp.name.startswith(".")
+        tmp.write_bytes(b"png")
+    assert target.read_bytes() == b"png"
+    stale = tmp_path / ".run_00001.npz.deadbeef.tmp.npz"
+    stale.write_bytes(b"x")
+    assert remove_stale_temporaries(tmp_path) == [stale]
+    assert sorted(os.listdir(tmp_path)) == ["figure.png"]

@@ -21,7 +21,8 @@ from models.noise import NOISE_SIZE
 from models.objective import SINGULAR_RATIO, log_det_sx, log_objective_sx
 
 from ._structure import Layout, check_plan_inputs, layout_of
-from .kinematics import keep_out_step
+from ._kernel import BufferedFunction
+from .kinematics import keep_out_step, turn_radius
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,67 @@ def build_steering(team_sensors: tuple[tuple[str, ...], ...], n_threats: int) ->
         [values, ca.gradient(ca.sum1(values), P), ca.vertcat(*dets), ca.vertcat(*traces)],
         ["uav_positions", "frozen_positions", "emitter_estimates", "noise", "betas", "threat_centers", "threat_kappas", "clearance", "fim_priors"],
         ["values", "gradient", "dets", "traces"],
+    )
+
+
+def _wrap_sx(x):
+    return ca.atan2(ca.sin(x), ca.cos(x))
+
+
+@lru_cache(maxsize=256)
+def build_steering_step(team_sensors: tuple[tuple[str, ...], ...], n_threats: int) -> ca.Function:
+    """The whole unconstrained planning step of every UAV in one compiled function.
+
+    Evaluates :func:`build_steering` and, from its gradient, each UAV's turn-limited heading,
+    the waypoint it leads to, and whether the keep-out rule of :mod:`planner.kinematics`
+    leaves that heading alone (``clear``). Where every UAV is clear and every team's
+    information regular, this is the planning step: one call, no numpy work.
+
+    Inputs: ``uav_positions`` (U, 2), ``uav_headings`` (U), ``emitter_estimates`` (N, 2),
+    ``fim_priors`` (2, 2N), then the fixed ``noise``, ``betas``, ``threat_centers``,
+    ``threat_kappas``, ``clearance``, ``keep_out_radii`` (U), ``team_of_uav_onehot`` (U, N),
+    ``step_length``, ``max_turn``, ``margin``, ``band``. Outputs: ``values``, ``gradient``,
+    ``dets``, ``traces``, ``headings``, ``positions``, ``clear``.
+    """
+    sizes = [len(s) for s in team_sensors]
+    U, N = sum(sizes), len(sizes)
+    steering = build_steering(team_sensors, n_threats)
+    P = ca.SX.sym("uav_positions", U, 2)
+    H = ca.SX.sym("uav_headings", U)
+    S = ca.SX.sym("emitter_estimates", N, 2)
+    priors = ca.SX.sym("fim_priors", 2, 2 * N)
+    noise = ca.SX.sym("noise", NOISE_SIZE)
+    betas = ca.SX.sym("betas", N)
+    centers = ca.SX.sym("threat_centers", n_threats, 2)
+    kappas = ca.SX.sym("threat_kappas", n_threats)
+    rho = ca.SX.sym("clearance")
+    radii = ca.SX.sym("keep_out_radii", U)
+    onehot = ca.SX.sym("team_of_uav_onehot", U, N)
+    L = ca.SX.sym("step_length")
+    phi = ca.SX.sym("max_turn")
+    margin = ca.SX.sym("margin")
+    band = ca.SX.sym("band")
+    values, grad, dets, traces = steering(P, P, S, noise, betas, centers, kappas, rho, priors)
+    desired = ca.atan2(grad[:, 1], grad[:, 0])
+    turn = ca.fmin(ca.fmax(_wrap_sx(desired - H), -phi), phi)
+    wanted = _wrap_sx(H + turn)
+    new_p = P + L * ca.horzcat(ca.cos(wanted), ca.sin(wanted))
+    C = onehot @ S  # each UAV's keep-out centre
+    R = L / (2 * ca.sin(phi / 2))
+    left = new_p + R * ca.horzcat(-ca.sin(wanted + phi / 2), ca.cos(wanted + phi / 2))
+    right = new_p - R * ca.horzcat(-ca.sin(wanted - phi / 2), ca.cos(wanted - phi / 2))
+    clear_l = ca.sqrt(ca.sum2((left - C) ** 2))
+    clear_r = ca.sqrt(ca.sum2((right - C) ** 2))
+    slack = ca.fmax(clear_l, clear_r) - (radii + margin + R)
+    inward = ca.sum2(ca.horzcat(ca.cos(desired), ca.sin(desired)) * (P - C)) < 0
+    clear = ca.logic_and(slack >= 0, ca.logic_not(ca.logic_and(slack < band, inward)))
+    return ca.Function(
+        "steering_step",
+        [P, H, S, priors, noise, betas, centers, kappas, rho, radii, onehot, L, phi, margin, band],
+        [values, grad, dets, traces, wanted, new_p, clear],
+        ["uav_positions", "uav_headings", "emitter_estimates", "fim_priors", "noise", "betas", "threat_centers",
+         "threat_kappas", "clearance", "keep_out_radii", "team_of_uav_onehot", "step_length", "max_turn", "margin", "band"],
+        ["values", "gradient", "dets", "traces", "headings", "positions", "clear"],
     )
 
 
@@ -141,6 +203,7 @@ class MyopicPlanner:
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"keep_out_margin must be >= 0, got {keep_out_margin!r}")
         self.keep_out_margin = margin
+        self._kernels: dict = {}
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> MyopicPlan:
         """Next waypoint of every UAV.
@@ -166,11 +229,30 @@ class MyopicPlanner:
         return self._plan(*args)
 
     # The simulation calls this with inputs it has already validated.
+    def _kernel(self, team_sensors) -> BufferedFunction:
+        kernel = self._kernels.get(team_sensors)
+        if kernel is None:
+            lay = self.layout
+            kernel = BufferedFunction(build_steering_step(team_sensors, lay.threat_centers.shape[0]))
+            onehot = np.zeros((lay.n_uavs, lay.n_teams))
+            onehot[np.arange(lay.n_uavs), lay.team_of_uav] = 1.0
+            fixed = [lay.noise_vector, lay.betas, lay.threat_centers, lay.threat_kappas, lay.clearance,
+                     lay.hard_radii[lay.team_of_uav], onehot, lay.step_length, lay.max_turn, self.keep_out_margin,
+                     4.0 * turn_radius(lay.step_length, lay.max_turn)]
+            for index, value in enumerate(fixed, start=4):
+                kernel.set(index, value)
+            self._kernels[team_sensors] = kernel
+        return kernel
+
     def _plan(self, P, headings, S, team_sensors, priors) -> MyopicPlan:
         t0 = time.perf_counter()
         lay = self.layout
-        values, grad, dets, traces = self._evaluate(P, S, team_sensors, priors)
+        prior_block = priors.transpose(1, 0, 2).reshape(2, -1)
+        values, grad, dets, traces, wanted, new_p, clear = self._kernel(team_sensors)(P, headings, S, prior_block)
         singular = ~(dets > SINGULAR_RATIO * traces**2) | ~np.isfinite(values)
+        if self.gradient == "exact" and clear.all() and not singular.any() and np.isfinite(grad).all() and (grad != 0).any(axis=1).all():
+            # The fast path: no UAV near its keep-out, every team's information regular.
+            return MyopicPlan(new_p, wanted, grad, values, singular, np.zeros(lay.n_uavs, dtype=bool), time.perf_counter() - t0)
         if self.gradient == "finite-difference":
             grad = self._finite_difference(P, S, team_sensors, priors, values)
         desired = np.arctan2(grad[:, 1], grad[:, 0])

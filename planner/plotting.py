@@ -17,8 +17,6 @@ axes. One colour and marker per sensor kind (:data:`SENSOR_STYLE`) and one colou
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -30,6 +28,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Ellipse, Patch
 
 from models import build_fim
+
+from ._atomic import atomic_path
 
 __all__ = [
     "SENSOR_STYLE",
@@ -133,8 +133,13 @@ def _index(result, k) -> int:
 
 
 def _dt(result) -> float:
+    """Seconds per index (1 when the result carries no scenario: the axis is then in steps)."""
     scenario = result.scenario
     return float(scenario.dt) if scenario is not None else 1.0
+
+
+def _time_label(result) -> str:
+    return "time (s)" if result.scenario is not None else "step"
 
 
 def _map_axes(ax):
@@ -143,21 +148,14 @@ def _map_axes(ax):
     return ax
 
 
-def _temporary_beside(path: Path) -> str:
-    """A new empty file in ``path``'s directory (same suffix), readable like a normal file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the final file should not be private
-    return tmp
-
-
 def _superscript_power(scale: float) -> str:
-    exponent = math.log10(scale)
-    if abs(exponent - round(exponent)) < 1e-9:
-        return rf"$\times 10^{{{int(round(exponent))}}}$"
+    """``"x 10^6"`` or ``"x 5 x 10^5"`` in mathtext."""
+    exponent = math.floor(math.log10(scale) + 1e-12)
+    mantissa = scale / 10.0**exponent
+    if abs(mantissa - 1.0) < 1e-9:
+        return rf"$\times 10^{{{exponent}}}$"
+    if abs(mantissa - round(mantissa)) < 1e-9:
+        return rf"$\times {round(mantissa)} \cdot 10^{{{exponent}}}$"
     return rf"$\times {scale:.3g}$"
 
 
@@ -243,13 +241,21 @@ def error_ellipse(fim, scale: float = 1.0) -> tuple[float, float, float]:
 
 
 def auto_ellipse_scale(semi_major: float, target: float) -> float:
-    """The power of ten that makes an ellipse of ``semi_major`` (m) about ``target`` (m) long.
+    """A round magnification (1, 2 or 5 times a power of ten) that makes ``semi_major`` (m) about ``target`` (m).
 
-    Rounds down, so the magnified semi-axis lies in ``(target / 10, target]``; never below 1.
+    Rounds down, so the magnified semi-axis lies in ``(target / 2.5, target]``; never below 1.
+
+    >>> auto_ellipse_scale(2.06e-3, 1667.0)
+    500000.0
     """
     if not (semi_major > 0 and math.isfinite(semi_major)):
         return 1.0
-    return max(1.0, 10.0 ** math.floor(math.log10(target / semi_major)))
+    want = target / semi_major
+    if want <= 1.0:
+        return 1.0
+    power = 10.0 ** math.floor(math.log10(want))
+    mantissa = max(m for m in (1.0, 2.0, 5.0) if m * power <= want * (1 + 1e-12))
+    return mantissa * power
 
 
 def angular_separations(result, team: int, k: int = -1) -> np.ndarray:
@@ -351,8 +357,9 @@ def plot_trajectories(
         (:func:`cumulative_fim`), centred on the final estimate and magnified by
         ``ellipse_scale`` (stated in the legend).
     ellipse_scale : float, optional
-        Default: a power of ten that makes the largest ellipse about a third of the smallest
-        hard radius long (:func:`auto_ellipse_scale`).
+        Default: a round factor (1, 2 or 5 times a power of ten) that makes the largest
+        ellipse's semi-major axis about a third of the smallest hard radius
+        (:func:`auto_ellipse_scale`).
     show_bearings : bool
         Draw thin dotted lines from each true emitter to its team's final UAV positions (the
         geometry :func:`angular_separations` measures).
@@ -475,7 +482,7 @@ def plot_trajectories(
                         edgecolor=color,
                         alpha=0.35,
                         lw=1.5,
-                        zorder=2,
+                        zorder=6.5,  # over the emitter star, which it would otherwise hide
                     )
                 )
         radii = [scenario.teams[i].hard_radius / KM for i in team_ids]
@@ -489,7 +496,9 @@ def plot_trajectories(
             entries.append(
                 (
                     Patch(facecolor="0.5", edgecolor="0.3", alpha=0.5),
-                    rf"1$\sigma$ error ellipse (CRLB) {_superscript_power(ellipse_scale)}",
+                    rf"1$\sigma$ error ellipse (CRLB) {_superscript_power(ellipse_scale)}"
+                    if ellipse_scale != 1.0
+                    else r"1$\sigma$ error ellipse (CRLB, true size)",
                 )
             )
     if threats_seen:
@@ -609,7 +618,7 @@ def plot_metrics(
         a.set_title(title, fontsize="medium")
         a.grid(True, which="major", alpha=0.3)
         a.legend(fontsize="small", loc="upper right", ncol=2 if metric == "squared_error" else 1)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(_time_label(result))
     return axes
 
 
@@ -661,7 +670,7 @@ def plot_allocation(result, ax: Axes | None = None, *, teams=None) -> Axes:
     ax.set_yticks(yticks, ylabels)
     ax.set_ylim(row - 0.5, -0.5)  # first UAV on top
     ax.set_xlim(0.0, n * dt)
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(_time_label(result))
     ax.set_title("sensor reported by each UAV", fontsize="medium")
     handles = [Patch(facecolor=SENSOR_STYLE[k]["color"], label=SENSOR_STYLE[k]["label"]) for k in SENSOR_STYLE if k in kinds_used]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize="small")
@@ -804,22 +813,18 @@ def animate_trajectories(
 
     fig = plt.figure(figsize=(7.6, 6.0))
     ax = fig.add_axes((0.09, 0.09, 0.6, 0.83))  # the legend goes right of the axes
-    tmp = _temporary_beside(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        writer = PillowWriter(fps=fps)
-        with writer.saving(fig, tmp, dpi):
-            for k in ks:
-                ax.clear()
-                plot_trajectories(
-                    result, ax, scenario=scenario, steps=int(k), teams=team_ids, show_ellipses=False, zoom=zoom
-                )
-                ax.set_title(f"t = {k * dt:.0f} s (step {k} of {n - 1})")
-                writer.grab_frame()
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        with atomic_path(path) as tmp:
+            writer = PillowWriter(fps=fps)
+            with writer.saving(fig, str(tmp), dpi):
+                for k in ks:
+                    ax.clear()
+                    plot_trajectories(
+                        result, ax, scenario=scenario, steps=int(k), teams=team_ids, show_ellipses=False, zoom=zoom
+                    )
+                    ax.set_title(f"t = {k * dt:.0f} s (step {k} of {n - 1})")
+                    writer.grab_frame()
     finally:
         plt.close(fig)
     return path
@@ -859,14 +864,10 @@ def save_figure(fig, path, *, dpi: int = 150, close: bool = True, **savefig_kwar
     if not fmt:
         raise ValueError(f"path must have a suffix naming the format (e.g. .png), got {str(path)!r}")
     savefig_kwargs.setdefault("bbox_inches", "tight")
-    tmp = _temporary_beside(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(tmp, format=fmt, dpi=dpi, **savefig_kwargs)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=fmt, dpi=dpi, **savefig_kwargs)
     finally:
         if close:
             plt.close(fig)

@@ -93,7 +93,7 @@ def test_plot_trajectories_draws_a_labelled_equal_aspect_map(mixed):
     assert "km" in ax.get_xlabel() and "km" in ax.get_ylabel()
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert "true emitter" in labels
-    assert any(r"\times 10^" in l and "ellipse" in l for l in labels)  # the magnification is stated
+    assert any(r"\times" in l and "10^" in l and "ellipse" in l for l in labels)  # the magnification is stated
     # one path per UAV in its team's colour
     paths = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == STEPS + 1]
     assert len(paths) == mixed.positions.shape[1]
@@ -212,13 +212,15 @@ def test_drawn_ellipses_have_the_stated_magnified_area(mixed):
         assert area_km2 == pytest.approx(mixed.area_1sigma[-1, team] * scale**2 / 1e6, rel=1e-8)
         np.testing.assert_allclose(patch.center, mixed.estimates[-1, team] / 1e3)
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert any("2e+04" in l for l in labels)
+    assert any(r"\times 2 \cdot 10^{4}" in l for l in labels)
 
 
-def test_auto_ellipse_scale_is_a_power_of_ten_that_fits():
-    scale = auto_ellipse_scale(1.3e-3, 1600.0)
-    assert math.log10(scale) == pytest.approx(round(math.log10(scale)))
-    assert 160.0 < 1.3e-3 * scale <= 1600.0
+@pytest.mark.parametrize("semi_major", [1.3e-3, 2.06e-3, 7.0e-4, 0.9, 3.0])
+def test_auto_ellipse_scale_is_a_round_factor_that_fits(semi_major):
+    scale = auto_ellipse_scale(semi_major, 1600.0)
+    exponent = math.floor(math.log10(scale) + 1e-12)
+    assert round(scale / 10**exponent, 9) in (1.0, 2.0, 5.0)
+    assert 1600.0 / 2.5 < semi_major * scale <= 1600.0
     assert auto_ellipse_scale(5e3, 1600.0) == 1.0
     assert auto_ellipse_scale(math.inf, 1600.0) == 1.0
 

@@ -7,6 +7,7 @@
 from .allocation import TABLE_I, allocate, permissible_combinations
 from .estimation import LOSSES, EmitterEstimate, HybridMLE, fisher_information, hybrid_mle
 from .horizon import HorizonPlan, RecedingHorizonPlanner
+from .montecarlo import MonteCarloSummary, montecarlo
 from .myopic import MyopicPlan, MyopicPlanner
 from .scenario import Scenario, ScenarioError, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
 from .simulation import SimulationResult, simulate
@@ -34,4 +35,6 @@ __all__ = [
     "MyopicPlan",
     "RecedingHorizonPlanner",
     "HorizonPlan",
+    "montecarlo",
+    "MonteCarloSummary",
 ]

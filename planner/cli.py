@@ -13,12 +13,10 @@ import argparse
 import contextlib
 import logging
 import math
-import os
 import sys
-import time
 import traceback
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 __all__ = ["main", "build_parser", "demo_scenario_path", "DEMO_STEPS", "UsageError"]
 

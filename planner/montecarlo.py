@@ -20,6 +20,13 @@ campaign is the same one. At the end ``runs.csv`` (one row per run), ``summary.j
 series statistics per team) and ``montecarlo.png`` (median and 5-95 % bands over time) are
 written, atomically too.
 
+The local pool starts its workers with the ``spawn`` method (no fork of a process that holds
+CasADi and BLAS threads), so a script calling :func:`montecarlo` with several workers needs
+the usual ``if __name__ == "__main__":`` guard. Runs inside one process execute one at a
+time even under a threaded executor: the compiled CasADi functions are shared within a
+process and are not evaluated concurrently (results would change); parallelism comes from
+processes (Dask: ``threads_per_worker=1`` and several worker processes).
+
 Examples
 --------
 >>> from planner import load_scenario
@@ -50,7 +57,7 @@ from typing import Any
 import numpy as np
 
 from ._atomic import atomic_path, atomic_write_text, remove_stale_temporaries
-from .results_io import from_json_value, load_result_file, save_result_file, to_json_value, versions
+from .results_io import load_result_file, save_result_file, to_json_value, versions
 from .scenario import Scenario, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
 from .simulation import MODES, SimulationResult, simulate
 
@@ -103,30 +110,34 @@ def run_seed(entropy, spawn_key: tuple, run: int) -> np.random.SeedSequence:
 # the worker side: one task = one run
 
 
-_CACHE_LOCK = threading.Lock()
+# One run at a time per process. The compiled CasADi functions and solvers are shared
+# (module-level caches), and evaluating them from several threads at once changes results
+# (seen with a ThreadPoolExecutor): a threaded executor, or a Dask worker with several
+# threads, runs its tasks one after the other, so its numbers stay those of a serial run.
+# Use processes for parallelism.
+_RUN_LOCK = threading.Lock()
 _PLANNERS: dict[tuple, tuple[Scenario, object]] = {}
 _CACHE_SIZE = 4
 
 
 def _planner_for(scenario_toml: str, mode: str, horizon: int, gradient: str):
-    """The scenario and planner for a task, built once per worker process (and thread)."""
-    key = (hashlib.sha256(scenario_toml.encode()).hexdigest(), mode, horizon, gradient, threading.get_ident())
-    with _CACHE_LOCK:
-        cached = _PLANNERS.get(key)
-        if cached is None:
-            scenario = scenario_from_dict(_toml_loads(scenario_toml), source="<campaign scenario>")
-            if mode == "myopic":
-                from .myopic import MyopicPlanner
+    """The scenario and planner for a task, built once per worker process (call under the lock)."""
+    key = (hashlib.sha256(scenario_toml.encode()).hexdigest(), mode, horizon, gradient)
+    cached = _PLANNERS.get(key)
+    if cached is None:
+        scenario = scenario_from_dict(_toml_loads(scenario_toml), source="<campaign scenario>")
+        if mode == "myopic":
+            from .myopic import MyopicPlanner
 
-                planner = MyopicPlanner(scenario, gradient=gradient)
-            else:
-                from .horizon import RecedingHorizonPlanner
+            planner = MyopicPlanner(scenario, gradient=gradient)
+        else:
+            from .horizon import RecedingHorizonPlanner
 
-                planner = RecedingHorizonPlanner(scenario, horizon=horizon, gradient=gradient)
-            while len(_PLANNERS) >= _CACHE_SIZE:
-                _PLANNERS.pop(next(iter(_PLANNERS)))
-            cached = _PLANNERS[key] = (scenario, planner)
-            log.debug("built a %s planner in process %d", mode, os.getpid())
+            planner = RecedingHorizonPlanner(scenario, horizon=horizon, gradient=gradient)
+        while len(_PLANNERS) >= _CACHE_SIZE:
+            _PLANNERS.pop(next(iter(_PLANNERS)))
+        cached = _PLANNERS[key] = (scenario, planner)
+        log.debug("built a %s planner in process %d", mode, os.getpid())
     return cached
 
 
@@ -152,19 +163,20 @@ class _Task:
 
 def _run_task(task: _Task) -> SimulationResult:
     """Run one seeded simulation (module level: pickled by reference)."""
-    scenario, planner = _planner_for(task.scenario_toml, task.mode, task.horizon, task.gradient)
-    if hasattr(planner, "reset"):
-        planner.reset()  # a run must not warm-start from the previous run in this process
     seed = run_seed(task.entropy, task.spawn_key, task.run)
-    result = simulate(
-        scenario,
-        steps=task.steps,
-        mode=task.mode,
-        seed=seed,
-        gradient=task.gradient,
-        horizon=task.horizon,
-        planner=planner,
-    )
+    with _RUN_LOCK:
+        scenario, planner = _planner_for(task.scenario_toml, task.mode, task.horizon, task.gradient)
+        if hasattr(planner, "reset"):
+            planner.reset()  # a run must not warm-start from the previous run in this process
+        result = simulate(
+            scenario,
+            steps=task.steps,
+            mode=task.mode,
+            seed=seed,
+            gradient=task.gradient,
+            horizon=task.horizon,
+            planner=planner,
+        )
     metadata = dict(result.metadata)
     metadata.update(
         run=task.run,

@@ -1,0 +1,305 @@
+"""The uavplan command, driven for real in subprocesses; every test reads back what it wrote."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from planner import SimulationResult, load_scenario, simulate
+from planner.montecarlo import montecarlo
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "examples" / "scenarios"
+FIG1A = SCENARIOS / "fig1a_sc_sc.toml"
+FIG2 = SCENARIOS / "fig2_dynamic.toml"
+ENV = {**os.environ, "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+TIMING_FIELDS = {"planning_time", "solver_time"}
+
+
+def uavplan(*args, cwd=None, timeout=180) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "planner", *map(str, args)],
+        capture_output=True, text=True, cwd=cwd, env=ENV, timeout=timeout,
+    )
+
+
+def assert_real_png(path: Path, min_size=(400, 300)) -> None:
+    with Image.open(path) as image:
+        assert image.format == "PNG", path
+        assert image.size[0] >= min_size[0] and image.size[1] >= min_size[1], (path, image.size)
+        pixels = np.asarray(image.convert("L"), dtype=float)
+    assert pixels.std() > 5, f"{path} looks blank"
+
+
+def assert_same_arrays(a: SimulationResult, b: SimulationResult, skip=TIMING_FIELDS) -> None:
+    for name in SimulationResult.array_fields():
+        if name in skip:
+            continue
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), name
+
+
+# ---- help and usage
+
+
+@pytest.mark.parametrize("command", [None, "run", "compare", "montecarlo", "export", "demo", "validate"])
+def test_help_with_examples(command):
+    proc = uavplan(*([command] if command else []), "--help")
+    assert proc.returncode == 0, proc.stderr
+    assert "examples:" in proc.stdout and "uavplan" in proc.stdout
+
+
+def test_bad_usage_exits_2():
+    proc = uavplan("run", FIG1A, "--steps", "-4")
+    assert proc.returncode == 2 and "--steps" in proc.stderr
+    proc = uavplan("fly")
+    assert proc.returncode == 2
+    proc = uavplan("run", FIG1A, "--mode", "greedy")
+    assert proc.returncode == 2 and "greedy" in proc.stderr
+
+
+def test_console_script_is_installed():
+    script = Path(sys.executable).with_name("uavplan")
+    if not script.exists():
+        script = shutil.which("uavplan")
+        if script is None:
+            pytest.skip("the uavplan console script is not installed next to this interpreter")
+    proc = subprocess.run([str(script), "--version"], capture_output=True, text=True, env=ENV, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.startswith("uavplan ")
+
+
+# ---- bad scenario files
+
+
+@pytest.fixture()
+def bad_scenarios(tmp_path):
+    text = FIG1A.read_text()
+    cases = {
+        "unknown.toml": (text.replace("hard_radius_km = 8.0", "hard_radus_km = 8.0"), "teams[1].hard_radus_km"),
+        "type.toml": (text.replace("beta = 8.0 ", 'beta = "eight" '), "teams[1].beta"),
+        "value.toml": (text.replace("hard_radius_km = 8.0", "hard_radius_km = -8.0"), "teams[1].hard_radius"),
+        "syntax.toml": ("speed = [\n", "invalid TOML"),
+    }
+    paths = {}
+    for name, (content, field) in cases.items():
+        (tmp_path / name).write_text(content)
+        paths[tmp_path / name] = field
+    return paths
+
+
+def test_bad_scenario_is_one_clear_line_exit_2(bad_scenarios, tmp_path):
+    for path, field in bad_scenarios.items():
+        for command in (("run", path, "--steps", "3", "--out", tmp_path / "x"), ("validate", path)):
+            proc = uavplan(*command)
+            assert proc.returncode == 2, (command, proc.stderr)
+            lines = proc.stderr.strip().splitlines()
+            assert len(lines) == 1, proc.stderr
+            assert "Traceback" not in proc.stderr
+            assert str(path) in lines[0] and field in lines[0], lines[0]
+    assert not (tmp_path / "x").exists()
+    proc = uavplan("run", tmp_path / "missing.toml")
+    assert proc.returncode == 2 and "missing.toml" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_bad_scenario_message_says_expected_and_given(bad_scenarios):
+    path = next(p for p in bad_scenarios if p.name == "type.toml")
+    line = uavplan("validate", path).stderr.strip()
+    assert "must be a number" in line and "'eight'" in line and "line 60" in line
+
+
+def test_validate_ok():
+    proc = uavplan("validate", *sorted(SCENARIOS.glob("*.toml")))
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 4 and all(line.startswith("ok: ") for line in lines)
+    assert "2 team(s)" in lines[0] and "3 threat(s)" in lines[0]
+
+
+def test_other_errors_exit_1_with_traceback_only_on_request():
+    args = ("montecarlo", FIG1A, "--runs", "1", "--steps", "1", "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1")
+    proc = uavplan(*args)
+    assert proc.returncode == 1
+    assert "Dask scheduler" in proc.stderr and "Traceback" not in proc.stderr
+    proc = uavplan(*args, "--debug")
+    assert proc.returncode == 1 and "Traceback" in proc.stderr
+
+
+# ---- run, export
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "fig2"
+    proc = uavplan("run", FIG2, "--steps", 30, "--seed", 4, "--out", out, "--animate", "--frames", 6)
+    assert proc.returncode == 0, proc.stderr
+    assert "final error" in proc.stdout
+    return out
+
+
+def test_run_writes_result_and_figures(run_dir):
+    names = {p.name for p in run_dir.iterdir()}
+    assert {"result.npz", "result.json", "trajectories.png", "metrics.png", "allocation.png", "trajectories.gif"} <= names
+    assert not [n for n in names if n.startswith(".")], names  # no temporary left behind
+    for name in ("trajectories.png", "metrics.png", "allocation.png"):
+        assert_real_png(run_dir / name)
+    with Image.open(run_dir / "trajectories.gif") as gif:
+        assert gif.format == "GIF" and gif.n_frames == 6 and gif.size[0] >= 300
+
+
+def test_run_result_round_trips(run_dir):
+    loaded = SimulationResult.load(run_dir)
+    scenario = load_scenario(FIG2)
+    assert loaded.scenario == scenario
+    assert loaded.metadata["seed"] == 4 and loaded.metadata["steps"] == 30 and loaded.metadata["mode"] == "myopic"
+    expected = simulate(scenario, steps=30, seed=4)
+    assert_same_arrays(expected, loaded)
+    with np.load(run_dir / "result.npz", allow_pickle=False) as data:
+        assert set(data.files) == set(SimulationResult.array_fields())
+        for name in SimulationResult.array_fields():
+            assert data[name].dtype == getattr(loaded, name).dtype
+    doc = json.loads((run_dir / "result.json").read_text())
+    assert doc["seed"] == 4 and doc["summary"]["final_rmse_m"] == pytest.approx(expected.rmse[-1].tolist())
+
+
+def test_run_without_dynamic_teams_has_no_allocation_figure(tmp_path):
+    proc = uavplan("run", FIG1A, "--steps", 5, "--out", tmp_path, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == ""
+    assert (tmp_path / "trajectories.png").exists() and not (tmp_path / "allocation.png").exists()
+
+
+def test_export_qgc_wpl_and_geojson(run_dir, tmp_path):
+    mavwp = pytest.importorskip("pymavlink.mavwp")
+    import pymap3d
+
+    origin = (47.3977, 8.5456, 408.0)
+    proc = uavplan("export", run_dir, "--origin", "47.3977,8.5456,408", "--format", "qgc-wpl", "--every", 10, "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    result = SimulationResult.load(run_dir)
+    files = sorted(tmp_path.glob("uav_*.waypoints"))
+    assert len(files) == result.positions.shape[1] == 6
+    ks = [0, 10, 20, 30]
+    for u, path in enumerate(files):
+        loader = mavwp.MAVWPLoader()
+        assert loader.load(str(path)) == 1 + len(ks)
+        items = [loader.wp(i) for i in range(1, loader.count())]
+        lat, lon = np.array([w.x for w in items]), np.array([w.y for w in items])
+        e, n, _ = pymap3d.geodetic2enu(lat, lon, origin[2] + np.array([w.z for w in items]), *origin)
+        np.testing.assert_allclose(np.stack([e, n], axis=1), result.positions[ks, u], atol=1e-6, rtol=0)
+
+    proc = uavplan("export", run_dir, "--origin", "47.3977,8.5456", "--format", "geojson", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "mission.geojson").read_text())
+    kinds = [f["geometry"]["type"] for f in doc["features"]]
+    assert kinds.count("LineString") == 6 and kinds.count("Point") == 2 + 2 + 3
+
+    proc = uavplan("export", run_dir, "--origin", "147,8")
+    assert proc.returncode == 2 and "latitude" in proc.stderr
+    proc = uavplan("export", tmp_path / "nothing", "--origin", "47,8")
+    assert proc.returncode == 2 and "not a result directory" in proc.stderr
+
+
+# ---- compare, demo
+
+
+def test_compare(tmp_path):
+    proc = uavplan("compare", FIG1A, "--steps", 8, "--horizon", 4, "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    header = next(line for line in proc.stdout.splitlines() if "myopic" in line and "horizon" in line)
+    assert header.split() == ["myopic", "horizon"]
+    assert "final error" in proc.stdout and "fallback steps" in proc.stdout
+    assert_real_png(tmp_path / "comparison.png", min_size=(600, 300))
+    myopic, horizon = SimulationResult.load(tmp_path / "myopic"), SimulationResult.load(tmp_path / "horizon")
+    assert myopic.metadata["mode"] == "myopic" and horizon.metadata["mode"] == "horizon"
+    assert myopic.steps == horizon.steps == 8
+    assert_same_arrays(simulate(load_scenario(FIG1A), steps=8), myopic)
+
+
+def test_packaged_demo_scenario_matches_the_example():
+    assert (ROOT / "planner" / "data" / "fig1a_sc_sc.toml").read_bytes() == FIG1A.read_bytes()
+
+
+def test_demo_with_defaults_is_quick(tmp_path):
+    """What 'make demo' runs: the paper's Fig. 1a with every default."""
+    start = time.perf_counter()
+    proc = uavplan("demo", "--out", tmp_path / "out", timeout=120)
+    elapsed = time.perf_counter() - start
+    assert proc.returncode == 0, proc.stderr
+    assert elapsed < 60, f"uavplan demo took {elapsed:.1f} s"
+    out = tmp_path / "out"
+    for name in ("trajectories.png", "metrics.png"):
+        assert_real_png(out / name, min_size=(800, 600))
+    result = SimulationResult.load(out)
+    assert result.steps == 2000 and result.scenario == load_scenario(FIG1A)
+
+
+# ---- montecarlo
+
+
+MC_ARGS = ("--runs", 10, "--steps", 150, "--seed", 11, "--workers", 2)
+
+
+def run_files(out: Path) -> list[str]:
+    runs = out / "runs"
+    return sorted(p.name for p in runs.iterdir() if p.name.startswith("run_")) if runs.is_dir() else []
+
+
+def read_rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.slow
+def test_montecarlo_killed_midway_resumes_every_run_once(tmp_path):
+    out = tmp_path / "mc"
+    command = [sys.executable, "-m", "planner", "montecarlo", str(FIG1A), *map(str, MC_ARGS), "--out", str(out)]
+    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(run_files(out)) < 3:
+            assert proc.poll() is None, f"the campaign ended before it could be killed: {proc.stderr.read()}"
+            assert time.monotonic() < deadline, "no run finished in time"
+            time.sleep(0.01)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the command and its worker processes
+        proc.wait(timeout=30)
+        proc.stderr.close()
+    before = {name: (out / "runs" / name).stat().st_mtime_ns for name in run_files(out)}
+    assert 3 <= len(before) < 10, before
+    assert not (out / "runs.csv").exists()
+
+    again = subprocess.run(command, capture_output=True, text=True, env=ENV, timeout=180)
+    assert again.returncode == 0, again.stderr
+    assert f"{len(before)} resumed" in again.stdout
+    assert run_files(out) == [f"run_{i:05d}.npz" for i in range(10)]
+    assert not [p.name for p in (out / "runs").iterdir() if p.name.startswith(".")]  # no torn temporaries
+    for name, stamp in before.items():  # finished runs were kept, not recomputed
+        assert (out / "runs" / name).stat().st_mtime_ns == stamp
+    rows = read_rows(out / "runs.csv")
+    assert [int(r["run"]) for r in rows] == list(range(10))
+
+    # The same numbers as an uninterrupted campaign (here: serial, in this process).
+    reference = montecarlo(load_scenario(FIG1A), runs=10, steps=150, seed=11, workers=1)
+    for row, ref in zip(rows, reference.table):
+        for key, value in ref.items():
+            if key in ("wall_time_s", "seed_spawn_key"):
+                continue
+            assert row[key] == (repr(value) if isinstance(value, float) else str(value)), key
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 10 and summary["resumed_runs"] == len(before)
+    assert_real_png(out / "montecarlo.png", min_size=(600, 300))
+
+    # A different campaign into the same directory is refused.
+    refused = uavplan("montecarlo", FIG1A, "--runs", 10, "--steps", 151, "--seed", 11, "--workers", 1, "--out", out)
+    assert refused.returncode == 2 and "steps" in refused.stderr and "Traceback" not in refused.stderr

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -38,6 +39,8 @@ from models._checks import MIN_RANGE, as_float, as_point, as_points
 from models.measure import Measurement
 from models.noise import NOISE_SIZE, NoiseModel
 from models.sensors import ANGLE_KINDS, measurement_blocks, value_kinds
+
+from ._kernel import BufferedFunction
 
 __all__ = [
     "LOSSES",
@@ -666,40 +669,21 @@ _TAYLOR = _taylor_indices(TAYLOR_ORDER + 1)
 _N_DERIV = len(_TAYLOR)
 
 
-class _Kernel:
-    """One compiled function evaluated on a single record through preallocated buffers.
+_THREAD = threading.local()
 
-    A plain CasADi call from Python costs tens of microseconds in argument conversion;
-    writing into buffers the function reads in place costs a few. The buffers are shared,
-    so a kernel must not be called from two threads at once.
+
+def _single_kernels(sensors: tuple[str, ...]) -> tuple[BufferedFunction, BufferedFunction]:
+    """Buffered ``(covariance, taylor_terms)`` kernels of one record of ``sensors``.
+
+    One pair per thread: a kernel's buffers must not be shared between threads.
     """
-
-    def __init__(self, function: ca.Function):
-        self._function = function
-        self._args = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
-        self._out = np.zeros(function.nnz_out(0))
-        try:
-            self._buffer, self._eval = function.buffer()
-        except AttributeError:  # CasADi without Function.buffer: plain calls
-            self._eval = None
-            return
-        for i, arg in enumerate(self._args):
-            self._buffer.set_arg(i, memoryview(arg))
-        self._buffer.set_res(0, memoryview(self._out))
-
-    def __call__(self, *args) -> np.ndarray:
-        if self._eval is None:
-            return np.array(self._function(*args)).ravel(order="F")
-        for buf, arg in zip(self._args, args):
-            buf[:] = arg
-        self._eval()
-        return self._out.copy()
-
-
-@lru_cache(maxsize=None)
-def _single_kernels(sensors: tuple[str, ...]) -> tuple[_Kernel, _Kernel]:
-    """Buffered ``(covariance, taylor_terms)`` kernels of one record of ``sensors``."""
-    return _Kernel(_build_covariance(sensors)), _Kernel(_build_taylor_terms(sensors))
+    cache = getattr(_THREAD, "kernels", None)
+    if cache is None:
+        cache = _THREAD.kernels = {}
+    kernels = cache.get(sensors)
+    if kernels is None:
+        kernels = cache[sensors] = (BufferedFunction(_build_covariance(sensors)), BufferedFunction(_build_taylor_terms(sensors)))
+    return kernels
 
 
 class _TaylorSummary:
@@ -913,7 +897,7 @@ class HybridMLE:
                 f"{name} {point.tolist()} coincides with a UAV of the measurement: the noise covariance there is singular"
             )
         m = measurement.values.shape[0]
-        cov = _single_kernels(sensors)[0](p, point, self._noise_vector).reshape(m, m)
+        cov = _single_kernels(sensors)[0](p, point, self._noise_vector)[0].ravel(order="F").reshape(m, m)
         try:
             G = np.linalg.inv(np.linalg.cholesky(cov))
         except np.linalg.LinAlgError as exc:
@@ -965,7 +949,7 @@ class HybridMLE:
                 continue
             P, Z, G = group.columns(start, stop)
             if stop - start == 1:
-                terms = _single_kernels(key)[1](P[:, 0], Z[:, 0], G[:, 0], summary.point)
+                terms = _single_kernels(key)[1](P[:, 0], Z[:, 0], G[:, 0], summary.point)[0].ravel(order="F")
             else:
                 terms = np.array(_build_taylor_terms(key)(P, Z, G, summary.point))
             summary.fold(terms, group.min_range(start, stop, summary.point))

@@ -1,23 +1,35 @@
 """Receding-horizon planner: one multi-step NLP over all teams, solved by IPOPT.
 
-Decision variables are the heading changes ``delta[j, k]`` of every UAV over ``H`` steps,
-bounded by ``turn_rate * T``; positions follow ``p_{k} = p_{k-1} + v T [cos psi_k, sin psi_k]``,
-so constant speed and the turn limit hold by construction. The objective is, for each team,
+Decision variables are the headings of every UAV at ``H`` planning nodes; the turn between
+nodes is bounded by ``m * turn_rate * T`` for a node of ``m`` steps, and positions follow
+the constant-rate arc of ``m`` chords of length ``v T``, so constant speed and the turn
+limit hold by construction (with ``m = 1``: ``p_k = p_{k-1} + v T [cos psi_k, sin psi_k]``).
+By default the first 40 % of the nodes are single steps and the rest blocks of 4 and 8
+steps (move blocking, :func:`default_blocks`): 20 nodes look 80 s ahead.
 
-``log det(fim_prior + sum_k Phi_H(p_k))  +  (1/H) sum_k [ -log sum_j r_jk^beta + soft factors_k ]``
+The objective is, for each team,
 
-built from the same CasADi expressions as :mod:`models` (information over the horizon, and
-the per-step range force and eq. (19) factors averaged so that they weigh as in the myopic
-objective). Hard constraints: every planned waypoint outside the team's hard radius of its
-current estimate, every pair of UAVs at least ``min_separation`` apart at every step, and
-optionally every threat a hard keep-out circle of radius kappa.
+``log det(fim_prior + sum_k m_k Phi_H(p_k) + M Phi_H(p_H))
+  + w / span * sum_k m_k [ -log sum_j r_jk^beta + soft factors_k ]``
 
-The NLP is built once per structure (team sizes, sensor pattern, horizon, threat count);
-positions, headings, estimates, prior information and every tuning number are parameters.
-Each call warm-starts from the previous solution shifted by one step (primal and duals);
-the first call, and any after a failure, starts from the myopic rollout. Only the first
-step is executed. If IPOPT fails, returns an infeasible point, or a point worse than its
-start, the step falls back to the myopic step and says so.
+built from the same CasADi expressions as :mod:`models`: the information gathered so far,
+plus every planned measurement with the allocation in force, plus ``M`` (``terminal_steps``,
+default three spans) measurements at the final node that stand for the mission after the
+horizon; then the range force of eq. (8) and the soft factors of eq. (19), averaged over the
+planned steps and weighted by ``w``, the planned share of the information (so that, as
+information accumulates, they keep the weight relative to log det that they have in the
+paper's one-step objective). Hard constraints: every node outside the team's hard radius
+(plus the keep-out margin) of its current estimate, every pair of UAVs at least
+``min_separation`` apart at every node, and optionally every threat a hard keep-out circle
+of radius kappa.
+
+The NLP is multiple-shooting with the information matrices lifted into variables, which
+keeps the Hessian block-sparse. It is built once per structure (team sizes, sensor pattern,
+blocks, threat count); positions, headings, estimates, prior information and every tuning
+number are parameters. Each call warm-starts from the previous solution shifted by one step
+(primal and duals); the first call, and any after a failure, starts from the myopic rollout.
+Only the first step is executed. If IPOPT fails, returns an infeasible point, or a point
+worse than its start, the step falls back to the myopic step and says so.
 """
 
 from __future__ import annotations
@@ -82,7 +94,7 @@ class _Problem:
 
 
 @lru_cache(maxsize=64)
-def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: bool, ipopt_items: tuple) -> _Problem:
+def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: bool, ipopt_items: tuple, keep_uavs=None, sep_pairs=None) -> _Problem:
     """Multiple-shooting NLP with the information matrices lifted into variables.
 
     Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
@@ -93,6 +105,8 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
     U, N, Hn = sum(sizes), len(sizes), len(blocks)
+    keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
+    sep_pairs = tuple((a, b) for a in range(U) for b in range(a + 1, U)) if sep_pairs is None else tuple(sep_pairs)
     p0 = ca.SX.sym("uav_positions_km", U, 2)
     psi0 = ca.SX.sym("uav_headings", U)
     S_m = ca.SX.sym("emitter_estimates", N, 2)  # metres: the FIM differentiates with respect to it
@@ -151,9 +165,10 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
             P_i = Pk[rows[i], :]
             shaping = -range_force_sx(P_i, S[i, :].T, betas[i]) + soft_factors_sx(P_i, centers, kappas, other, rho)
             objective += weights[i] * m * shaping / sum(blocks)
-        keep = [((X[k][j] - S[int(team_of[j]), 0]) ** 2 + (Y[k][j] - S[int(team_of[j]), 1]) ** 2) / radii[int(team_of[j])] ** 2 for j in range(U)]
-        add(ca.vertcat(*keep), 1.0, np.inf)
-        sep = [((X[k][a] - X[k][b]) ** 2 + (Y[k][a] - Y[k][b]) ** 2) / min_sep**2 for a in range(U) for b in range(a + 1, U)]
+        keep = [((X[k][j] - S[int(team_of[j]), 0]) ** 2 + (Y[k][j] - S[int(team_of[j]), 1]) ** 2) / radii[int(team_of[j])] ** 2 for j in keep_uavs]
+        if keep:
+            add(ca.vertcat(*keep), 1.0, np.inf)
+        sep = [((X[k][a] - X[k][b]) ** 2 + (Y[k][a] - Y[k][b]) ** 2) / min_sep**2 for a, b in sep_pairs]
         if sep:
             add(ca.vertcat(*sep), 1.0, np.inf)
         if hard_threats and n_threats:
@@ -190,6 +205,18 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
     object.__setattr__(problem, "build_time", time.perf_counter() - t0)
     log.info("built horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s", U, Hn, problem.n_x, problem.n_g, problem.build_time)
     return problem
+
+
+def default_blocks(horizon: int) -> tuple[int, ...]:
+    """Steps per planning node: the first 40 % one step each, then 4 and 8 steps (move blocking).
+
+    For ``horizon = 20`` this is eight 1-step nodes, six 4-step and six 8-step nodes: the plan
+    looks 80 s ahead with 20 nodes, far enough to see a loop of the turn-rate limit (72 s at
+    5 deg/s) that a 20-step plan cannot. ``blocks=(1,) * H`` plans every step.
+    """
+    fine = max(1, int(round(0.4 * horizon)))
+    rest = horizon - fine
+    return (1,) * fine + (4,) * (rest // 2) + (8,) * (rest - rest // 2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -257,6 +284,12 @@ class RecedingHorizonPlanner:
         Make every threat a hard keep-out circle of radius kappa (soft factors stay).
     warm_start : bool
         Start each solve from the previous solution shifted by one step (primal and duals).
+    blocks : sequence of int, optional
+        Steps per planning node, the first 1; default :func:`default_blocks` (``(1,) * H``
+        plans every step).
+    terminal_steps : float, optional
+        Measurements counted at the final node for the mission beyond the horizon; default
+        three times the planned span.
     ipopt_options : dict, optional
         Overrides of the IPOPT options (e.g. ``{"max_iter": 1}`` to inject failures,
         ``{"max_wall_time": 0.05}`` for a time-out).
@@ -284,7 +317,7 @@ class RecedingHorizonPlanner:
         self.scenario = scenario
         self.horizon = int(horizon)
         if blocks is None:
-            blocks = (1,) * self.horizon
+            blocks = default_blocks(self.horizon)
         blocks = tuple(int(b) for b in blocks) if not isinstance(blocks, str) else blocks
         if isinstance(blocks, str) or len(blocks) != self.horizon or blocks[0] != 1 or any(b < 1 for b in blocks):
             raise ValueError(f"blocks must give {self.horizon} whole step counts >= 1, the first 1, got {blocks!r}")
@@ -294,7 +327,7 @@ class RecedingHorizonPlanner:
         self.min_separation = float(min_separation)
         self.hard_threats = bool(hard_threats)
         self.warm_start = bool(warm_start)
-        self.terminal_steps = float(0.0 if terminal_steps is None else terminal_steps)
+        self.terminal_steps = float(3 * self.span if terminal_steps is None else terminal_steps)
         if not (np.isfinite(self.terminal_steps) and self.terminal_steps >= 0):
             raise ValueError(f"terminal_steps must be >= 0, got {terminal_steps!r}")
         self.layout = layout_of(scenario)
@@ -440,6 +473,12 @@ class RecedingHorizonPlanner:
             x0 = self._pack(problem, psi0, pos0, p)
             lam_x0 = self._shift_steps(lam_x_prev, problem.per_step_x, Hn)
             lam_g0 = self._shift_steps(lam_g_prev, problem.per_step_g, Hn)
+            # The lifted-information constraints' multipliers are the gradient of log det
+            # with respect to the lifted entries: set them exactly (the normalisation moves
+            # with the prior, so shifted ones can be far off).
+            a, b, c = x0[-3 * lay.n_teams :].reshape(lay.n_teams, 3).T
+            det = a * c - b * b
+            lam_g0[-3 * lay.n_teams :] = np.stack([c / det, -2 * b / det, a / det], axis=1).ravel()
         else:
             psi0, pos0 = self._nodes(P, headings, self._rollout(P, headings, S, team_sensors))
             x0 = self._pack(problem, psi0, pos0, p)
@@ -511,9 +550,15 @@ class RecedingHorizonPlanner:
         g = np.array(problem.constraints(x, p)).ravel()
         return bool(np.all(np.isfinite(g)) and np.all(g >= lbg - tol) and np.all(g <= ubg + tol))
 
-    @staticmethod
-    def _shift_steps(v: np.ndarray, per_step: int, horizon: int) -> np.ndarray:
-        """Drop the first step's block of a step-major vector and repeat the last; the tail is kept."""
-        body, tail = v[: per_step * horizon], v[per_step * horizon :]
-        blocks = body.reshape(horizon, per_step)
-        return np.concatenate([blocks[1:].ravel(), blocks[-1], tail])
+    def _shift_steps(self, v: np.ndarray, per_node: int, horizon: int) -> np.ndarray:
+        """Shift a node-major vector (multipliers) by one step; the tail is kept.
+
+        Single-step nodes move up by one node; a longer node moves by a fraction of itself
+        only, so its multipliers stay where they are.
+        """
+        body, tail = v[: per_node * horizon], v[per_node * horizon :]
+        nodes = body.reshape(horizon, per_node).copy()
+        fine = next((k for k, m in enumerate(self.blocks) if m > 1), horizon)
+        if fine > 1:
+            nodes[: fine - 1] = nodes[1:fine]
+        return np.concatenate([nodes.ravel(), tail])

@@ -1,0 +1,112 @@
+"""Myopic against horizon mode: per-team figures of merit on the same scenario and noise seed."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .results_io import result_summary
+
+# The A_1sigma target of the comparison, m^2 (about a 2.5 cm x 1.3 cm 1-sigma ellipse at the
+# paper's noise levels; reached after roughly 1100-1300 s in the paper scenarios).
+DEFAULT_TARGET_AREA = 1e-3
+
+
+def time_to_target(result, target_area: float) -> np.ndarray:
+    """First time (s) each team's ``A_1sigma`` is at or below ``target_area``; ``inf`` if never."""
+    dt = float(result.scenario.dt) if result.scenario is not None else 1.0
+    below = np.asarray(result.area_1sigma) <= target_area
+    first = np.argmax(below, axis=0).astype(float)
+    first[~below.any(axis=0)] = math.inf
+    return first * dt
+
+
+def mean_log_det(result) -> np.ndarray:
+    """Mean over the run of ``log det`` of each team's cumulative information at the truth.
+
+    ``A_1sigma = pi / sqrt(det)``, so this is ``mean(2 log(pi / A_1sigma))``.
+    """
+    return np.mean(2.0 * np.log(math.pi / np.asarray(result.area_1sigma)), axis=0)
+
+
+@dataclass(frozen=True)
+class TeamComparison:
+    """Figures of merit of one team in one mode."""
+
+    team: int
+    mode: str
+    time_to_target_s: float
+    final_rmse_m: float
+    final_area_1sigma_m2: float
+    mean_log_det: float
+    min_distance_to_threats_m: float
+    min_distance_to_other_uavs_m: float
+    median_planning_ms: float
+    max_planning_ms: float
+
+
+def compare_results(results: dict, target_area: float = DEFAULT_TARGET_AREA) -> list[TeamComparison]:
+    """Per-team figures of merit of results keyed by mode (each from the same scenario and seed)."""
+    rows = []
+    for mode, result in results.items():
+        summary = result_summary(result)
+        ttt = time_to_target(result, target_area)
+        mld = mean_log_det(result)
+        P = np.asarray(result.positions)
+        team_of = np.asarray(result.team_of_uav)
+        threats = result.scenario.threat_centers if result.scenario is not None else np.zeros((0, 2))
+        planning = np.asarray(result.planning_time) * 1e3
+        for i in range(len(result.emitters)):
+            own = P[:, team_of == i]
+            other = P[:, team_of != i]
+            d_threat = min((np.linalg.norm(own - c, axis=-1).min() for c in threats), default=math.inf)
+            pairs = np.linalg.norm(own[:, :, None] - P[:, None], axis=-1)
+            mine = np.flatnonzero(team_of == i)
+            pairs[:, np.arange(len(mine)), mine] = np.inf  # a UAV and itself
+            d_uav = float(pairs.min()) if P.shape[1] > 1 else math.inf
+            del other
+            rows.append(
+                TeamComparison(
+                    team=i,
+                    mode=mode,
+                    time_to_target_s=float(ttt[i]),
+                    final_rmse_m=float(summary["final_rmse_m"][i] or math.nan),
+                    final_area_1sigma_m2=float(result.area_1sigma[-1, i]),
+                    mean_log_det=float(mld[i]),
+                    min_distance_to_threats_m=float(d_threat),
+                    min_distance_to_other_uavs_m=d_uav,
+                    median_planning_ms=float(np.median(planning)) if planning.size else math.nan,
+                    max_planning_ms=float(np.max(planning)) if planning.size else math.nan,
+                )
+            )
+    return rows
+
+
+def format_table(rows: list[TeamComparison], team_names=None, target_area: float = DEFAULT_TARGET_AREA) -> str:
+    """The comparison as a plain-text table, one block per team, one column per mode."""
+    modes = list(dict.fromkeys(r.mode for r in rows))
+    teams = sorted({r.team for r in rows})
+    fields = (
+        (f"time to A_1sigma <= {target_area:g} m^2 [s]", "time_to_target_s", "{:.0f}"),
+        ("final RMSE [m]", "final_rmse_m", "{:.3g}"),
+        ("final A_1sigma [m^2]", "final_area_1sigma_m2", "{:.3g}"),
+        ("mean log det of information", "mean_log_det", "{:.3f}"),
+        ("min distance to threats [m]", "min_distance_to_threats_m", "{:.0f}"),
+        ("min distance to other UAVs [m]", "min_distance_to_other_uavs_m", "{:.1f}"),
+        ("median planning time [ms]", "median_planning_ms", "{:.3g}"),
+        ("max planning time [ms]", "max_planning_ms", "{:.3g}"),
+    )
+    width = max(len(f[0]) for f in fields) + 2
+    lines = []
+    for t in teams:
+        name = team_names[t] if team_names else f"team {t + 1}"
+        lines.append(f"{name:{width}}" + "".join(f"{m:>12}" for m in modes))
+        for label, attr, fmt in fields:
+            cells = []
+            for m in modes:
+                value = next(getattr(r, attr) for r in rows if r.team == t and r.mode == m)
+                cells.append(f"{fmt.format(value):>12}" if math.isfinite(value) else f"{'never' if attr == 'time_to_target_s' else '-':>12}")
+            lines.append(f"  {label:{width - 2}}" + "".join(cells))
+    return "\n".join(lines)

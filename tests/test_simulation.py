@@ -85,3 +85,18 @@ def test_bad_arguments(fig1a):
         simulate(fig1a, steps=3, mode="greedy")
     with pytest.raises(ValueError, match="gradient"):
         simulate(fig1a, steps=3, gradient="numeric")
+
+
+@pytest.mark.slow
+def test_closed_loop_mle_error_matches_the_crlb(fig1e):
+    """Monte Carlo over noise seeds: RMSE / sqrt(mean trace CRLB) within 10 % of 1, every team."""
+    steps, runs = 15, 160
+    sq = np.zeros((runs, 2))
+    crlb = np.zeros((runs, 2))
+    for seed in range(runs):
+        r = simulate(fig1e, steps=steps, seed=seed)
+        sq[seed] = r.squared_error[-1]
+        crlb[seed] = r.crlb_trace[-1]
+    ratio = np.sqrt(sq.mean(axis=0) / crlb.mean(axis=0))
+    # 160 runs of a 2-D error: the ratio's standard error is about 1 / sqrt(2 * 160) ~ 0.056
+    np.testing.assert_allclose(ratio, 1.0, atol=0.1)

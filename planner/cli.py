@@ -18,6 +18,8 @@ import traceback
 from pathlib import Path
 from typing import Sequence
 
+from .comparison import DEFAULT_TARGET_AREA
+
 __all__ = ["main", "build_parser", "demo_scenario_path", "DEMO_STEPS", "UsageError"]
 
 PROG = "uavplan"
@@ -265,15 +267,8 @@ def cmd_demo(args) -> int:
     return 0
 
 
-_COMPARE_ROWS = (
-    # (label, summary key, per team, unit)
-    ("final error", "final_rmse_m", True, "m"),
-    ("final A_1sigma", "final_area_1sigma_m2", True, "m^2"),
-    ("final CRLB trace", "final_crlb_trace_m2", True, "m^2"),
-)
-
-
 def cmd_compare(args) -> int:
+    from .comparison import compare_results, format_table
     from .results_io import result_summary
 
     scenario = _load_scenario(args.scenario)
@@ -285,25 +280,14 @@ def cmd_compare(args) -> int:
     from . import plotting
 
     figure = _save(plotting.plot_comparison(results), out / "comparison.png")
+    rows = compare_results(results, args.target_area)
     summaries = {mode: result_summary(r) for mode, r in results.items()}
-    rows: list[tuple[str, str, str]] = []
-    for i, name in enumerate(_team_names(scenario)):
-        for label, key, _, unit in _COMPARE_ROWS:
-            rows.append((f"{name}: {label} [{unit}]", *(_fmt(summaries[m][key][i]) for m in results)))
-    threat = {m: [d for d in s["min_distance_to_threats_m"] if d is not None] for m, s in summaries.items()}
-    if all(threat.values()):
-        rows.append(("closest to a threat [m]", *(_fmt(min(threat[m])) for m in results)))
-    rows.append(("closest UAV pair [m]", *(_fmt(summaries[m]["min_distance_between_uavs_m"]) for m in results)))
-    rows.append(
-        ("median planning time [ms]", *(_fmt(None if s["median_planning_time_s"] is None else 1e3 * s["median_planning_time_s"], digits=3) for s in summaries.values()))
-    )
-    rows.append(("fallback steps", *(str(s["fallback_steps"]) for s in summaries.values())))
-    rows.append(("wall time [s]", *(_fmt(r.metadata.get("wall_time"), digits=3) for r in results.values())))
-    width = max(len(r[0]) for r in rows) + 2
     print(f"{Path(args.scenario).name}: {args.steps} steps, seed {args.seed}, horizon H = {args.horizon}")
-    print(f"{'':{width}}{'myopic':>12}{'horizon':>12}")
-    for label, a, b in rows:
-        print(f"{label:{width}}{a:>12}{b:>12}")
+    table = format_table(rows, _team_names(scenario), args.target_area)
+    width = len(table.splitlines()[0]) - 24
+    print(table)
+    print(f"{'fallback steps':{width}}" + "".join(f"{s['fallback_steps']:>12}" for s in summaries.values()))
+    print(f"{'wall time [s]':{width}}" + "".join(f"{_fmt(r.metadata.get('wall_time'), digits=3):>12}" for r in results.values()))
     _print(args, f"wrote {figure}, {out / 'myopic'}/result.*, {out / 'horizon'}/result.*")
     return 0
 
@@ -545,6 +529,8 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=_COMPARE_EPILOG, formatter_class=formatter)
     p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
     _simulation_options(p, COMPARE_STEPS, mode=False)
+    p.add_argument("--target-area", type=_positive_float, default=DEFAULT_TARGET_AREA, metavar="M2",
+                   help=f"A_1sigma level (m^2) whose first crossing the table reports (default: {DEFAULT_TARGET_AREA:g})")
     p.add_argument("--out", metavar="DIR", help="output directory (default: out/<scenario name>-compare)")
     _common(p)
     p.set_defaults(handler=cmd_compare)

@@ -7,7 +7,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import as_point, as_points, as_sensors, check_ranges
+from ._checks import team_inputs
 from .noise import NOISE_SIZE, NoiseModel
 from .sensors import measurement_blocks
 
@@ -77,10 +77,5 @@ def hybrid_fim(uav_positions, sensors, emitter, noise: NoiseModel) -> np.ndarray
     -----
     Paper eq. (9), with the covariances of eqs. (12), (15) and TAES 2012 eq. (17).
     """
-    if not isinstance(noise, NoiseModel):
-        raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
-    P = as_points("uav_positions", uav_positions)
-    s = as_point("emitter", emitter)
-    kinds = as_sensors(sensors, P.shape[0])
-    check_ranges(P, s)
-    return np.array(build_fim(kinds)(P, s, noise.as_vector()))
+    P, s, kinds, noise_vector = team_inputs(uav_positions, sensors, emitter, noise)
+    return np.array(build_fim(kinds)(P, s, noise_vector))

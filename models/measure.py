@@ -8,7 +8,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import as_point, as_points, as_sensors, check_ranges
+from ._checks import as_points, as_sensors, team_inputs
 from .noise import NOISE_SIZE, NoiseModel
 from .sensors import ANGLE_KINDS, measurement_blocks, value_kinds
 
@@ -98,13 +98,8 @@ def predict(uav_positions, sensors, emitter, noise: NoiseModel):
     covariance : (m, m) ndarray
     jacobian : (m, 2) ndarray
     """
-    if not isinstance(noise, NoiseModel):
-        raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
-    P = as_points("uav_positions", uav_positions)
-    s = as_point("emitter", emitter)
-    kinds = as_sensors(sensors, P.shape[0])
-    check_ranges(P, s)
-    h, cov, jac = build_measurement_model(kinds)(P, s, noise.as_vector())
+    P, s, kinds, noise_vector = team_inputs(uav_positions, sensors, emitter, noise)
+    h, cov, jac = build_measurement_model(kinds)(P, s, noise_vector)
     return np.array(h).ravel(), np.array(cov), np.array(jac)
 
 

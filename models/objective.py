@@ -18,7 +18,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import as_fim, as_float, as_point, as_points, as_sensors, check_ranges
+from ._checks import as_fim, as_float, as_point, as_points, team_inputs
 from .fim import hybrid_fim_sx
 from .noise import NOISE_SIZE, NoiseModel
 
@@ -117,19 +117,14 @@ def as_threats(threats) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _evaluate(uav_positions, sensors, emitter, noise, beta, threats, other_uavs, clearance, fim_prior):
-    if not isinstance(noise, NoiseModel):
-        raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
-    P = as_points("uav_positions", uav_positions)
-    s = as_point("emitter", emitter)
-    kinds = as_sensors(sensors, P.shape[0])
-    check_ranges(P, s)
+    P, s, kinds, noise_vector = team_inputs(uav_positions, sensors, emitter, noise)
     beta = as_float("beta", beta, nonnegative=True)
     centers, kappas = as_threats(threats)
     other = as_points("other_uavs", other_uavs, allow_empty=True)
     clearance = as_float("clearance", clearance, positive=True)
     prior = as_fim("fim_prior", fim_prior)
     f = build_log_objective(kinds, centers.shape[0], other.shape[0])
-    out = f(P, s, noise.as_vector(), beta, centers, kappas, other, clearance, prior)
+    out = f(P, s, noise_vector, beta, centers, kappas, other, clearance, prior)
     value, grad, det, trace = float(out[0]), np.array(out[1]), float(out[2]), float(out[3])
     singular = not det > SINGULAR_RATIO * trace**2
     return value, grad, singular

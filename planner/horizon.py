@@ -44,10 +44,10 @@ import numpy as np
 
 from models.fim import build_fim, hybrid_fim_sx
 from models.noise import NOISE_SIZE
-from models.objective import log_det_sx, range_force_sx, soft_factors_sx
+from models.objective import range_force_sx, soft_factors_sx
 
 from ._structure import check_plan_inputs, layout_of
-from .kinematics import keep_out_step, safety_slack, wrap_angle
+from .kinematics import keep_out_step, wrap_angle
 from .myopic import MyopicPlanner
 
 log = logging.getLogger(__name__)

@@ -63,6 +63,8 @@ DEFAULT_IPOPT = {
     "warm_start_mult_bound_push": 1e-6,
     "mu_init": 1e-3,
     "constr_viol_tol": 1e-6,
+    # A plan is due every T = 1 s: a solve that runs long falls back to the myopic step.
+    "max_wall_time": 0.5,
 }
 
 

@@ -42,6 +42,8 @@ import numpy as np
 from models import NoiseModel
 from models._checks import MIN_RANGE, SENSOR_KINDS, as_float, as_point, as_points, as_sensors, check_ranges
 
+from .events import EVENT_TYPES, UavLost, event_to_dict
+
 __all__ = [
     "DYNAMIC",
     "INFORMATION_MODES",
@@ -310,6 +312,10 @@ class Scenario(_ValueEquality):
         Steer on the next step's FIM alone, or on the accumulated information plus it.
     name, description : str, optional
         Labels.
+    events : sequence of events, optional
+        Faults to inject into a run (:mod:`planner.events`: ``UavLost``, ``SensorDropout``,
+        ``MeasurementOutlier``, ``GpsNoise``); their ``uav`` indices count the UAVs of all
+        teams in order and must be in range; a UAV is lost at most once. Default none.
 
     Examples
     --------
@@ -328,6 +334,7 @@ class Scenario(_ValueEquality):
     information: str = "instantaneous"
     name: str = ""
     description: str = ""
+    events: tuple = ()
 
     def __post_init__(self) -> None:
         teams = self._as_tuple("teams", self.teams, Team)
@@ -344,6 +351,7 @@ class Scenario(_ValueEquality):
             raise ValueError(f"information must be one of {INFORMATION_MODES}, got {self.information!r}")
         name = _check_name("name", self.name)
         description = _check_name("description", self.description)
+        events = self._as_events(self.events, sum(t.n_uavs for t in teams))
 
         labels = [f"teams[{i}].uav_positions[{j}]" for i, t in enumerate(teams) for j in range(t.n_uavs)]
         points = np.concatenate([t.uav_positions for t in teams])
@@ -370,8 +378,32 @@ class Scenario(_ValueEquality):
             ("clearance", clearance),
             ("name", name),
             ("description", description),
+            ("events", events),
         ):
             object.__setattr__(self, field, value)
+
+    @staticmethod
+    def _as_events(value, n_uavs: int) -> tuple:
+        classes = tuple(EVENT_TYPES.values())
+        names = ", ".join(cls.__name__ for cls in classes)
+        if isinstance(value, (str, bytes, Mapping, *classes)) or not isinstance(value, Sequence):
+            raise TypeError(f"events must be a sequence of events ({names}), got {type(value).__name__}")
+        events = tuple(value)
+        lost: dict[int, int] = {}
+        for i, event in enumerate(events):
+            if not isinstance(event, classes):
+                raise TypeError(f"events[{i}] must be one of {names} (planner.events), got {type(event).__name__} {event!r}")
+            uav = getattr(event, "uav", None)
+            if uav is not None and uav >= n_uavs:
+                raise ValueError(
+                    f"events[{i}].uav must name a UAV of the scenario, 0..{n_uavs - 1} (numbered across teams "
+                    f"in order), got {uav}"
+                )
+            if isinstance(event, UavLost):
+                if uav in lost:
+                    raise ValueError(f"events[{i}].uav = {uav} is lost twice (also by events[{lost[uav]}]); a UAV is lost once")
+                lost[uav] = i
+        return events
 
     @staticmethod
     def _as_tuple(name: str, value, cls) -> tuple:
@@ -505,7 +537,7 @@ class _Form:
 @dataclass(frozen=True)
 class _Field:
     target: str  # dataclass field it fills
-    kind: str  # number | point | points | vector | string | sensors
+    kind: str  # number | integer | point | points | vector | string | sensors
     forms: tuple[_Form, ...]
     required: bool = False
 
@@ -552,15 +584,37 @@ _THREAT_FIELDS = (
     _length("center", "point", required=True),
     _length("kappa", "number", required=True),
 )
-_TABLES = {"noise": "table", "teams": "array of tables", "threats": "array of tables"}
+# [[events]]: the fields of each event type (planner.events), besides its "type".
+_EVENT_FIELDS = {
+    "uav_lost": (_plain("step", "integer", required=True), _plain("uav", "integer", required=True)),
+    "sensor_dropout": (
+        _plain("uav", "integer", required=True),
+        _plain("start", "integer"),
+        _plain("stop", "integer"),
+        _plain("kind", "string"),
+    ),
+    "measurement_outlier": (
+        _plain("step", "integer", required=True),
+        _plain("uav", "integer", required=True),
+        _plain("sigmas", "number"),
+    ),
+    "gps_noise": (
+        _length("sigma", "number", required=True),
+        _plain("start", "integer"),
+        _plain("stop", "integer"),
+        _plain("uav", "integer"),
+    ),
+}
+_TABLES = {"noise": "table", "teams": "array of tables", "threats": "array of tables", "events": "array of tables"}
+_CONTEXTS = ("teams", "threats", "events")  # arrays of tables
 _RESERVED = {
-    "events": "fault-injection events",
     "horizon": "receding-horizon planner settings",
     "run": "run settings",
 }
 
 _KIND_EXPECTED = {
     "number": "a number",
+    "integer": "a whole number (TOML integer)",
     "point": "an array [x, y] of 2 numbers",
     "points": "an array of points [[x, y], ...]",
     "vector": "an array of numbers",
@@ -625,7 +679,7 @@ class _Loader:
         if not self.lines or not path:
             return None
         path = tuple(path)
-        if path[0] in ("teams", "threats") and len(path) > 1 and isinstance(path[1], int):
+        if path[0] in _CONTEXTS and len(path) > 1 and isinstance(path[1], int):
             context, rest = path[:2], path[2:]
         elif path[0] == "noise" and len(path) > 1:
             context, rest = path[:1], path[1:]
@@ -727,6 +781,10 @@ class _Loader:
             if not _is_number(value):
                 raise bad()
             return float(value)
+        if kind == "integer":
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise bad()
+            return int(value)
         if kind == "string":
             if not isinstance(value, str):
                 raise bad()
@@ -799,7 +857,7 @@ class _Loader:
         message = str(exc)
         targets = {spec.target for spec in specs}
         path: tuple = context
-        match = re.match(r"(?:(teams|threats)\[(\d+)\]\.)?([A-Za-z_]\w*)", message)
+        match = re.match(r"(?:(teams|threats|events)\[(\d+)\]\.)?([A-Za-z_]\w*)", message)
         if match and match.group(1):  # a Scenario-level message naming its own context
             path = (match.group(1), int(match.group(2)))
             written = self.written.get(path, {})
@@ -851,7 +909,36 @@ class _Loader:
             self.check_keys(table, context, _THREAT_FIELDS)
             threats.append(self.build(Threat, self.read_fields(table, context, _THREAT_FIELDS), context, _THREAT_FIELDS))
 
-        return self.build(Scenario, dict(top, teams=tuple(teams), threats=tuple(threats), noise=noise), (), _SCENARIO_FIELDS)
+        events = [
+            self.event(table, ("events", e))
+            for e, table in enumerate(self.array_of_tables(document.get("events", []), ("events",)))
+        ]
+
+        return self.build(
+            Scenario,
+            dict(top, teams=tuple(teams), threats=tuple(threats), noise=noise, events=tuple(events)),
+            (),
+            _SCENARIO_FIELDS,
+        )
+
+    def event(self, table: Mapping, context: tuple):
+        """One ``[[events]]`` table: its ``type`` picks the event class and its keys."""
+        types = tuple(EVENT_TYPES)
+        if "type" not in table:
+            raise ScenarioError(
+                f"missing required key 'type' in {_path_str(context)}: give one of {', '.join(map(repr, types))}",
+                file=self.source,
+                field=_path_str(context + ("type",)),
+                line=self.line_of(context),
+            )
+        kind = self.check_type(table["type"], "string", context + ("type",))
+        if kind not in EVENT_TYPES:
+            close = difflib.get_close_matches(kind, types, n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise self.error(f"{_path_str(context + ('type',))} must be one of {types}, got {kind!r}{hint}", context + ("type",))
+        specs = _EVENT_FIELDS[kind]
+        self.check_keys(table, context, specs, ("type",))
+        return self.build(EVENT_TYPES[kind], self.read_fields(table, context, specs), context, specs)
 
 
 # --------------------------------------------------------------------------------------------
@@ -923,7 +1010,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     """The scenario as plain Python data in base SI units (JSON- and TOML-able).
 
     Keys follow the file format with base-unit keys only (``emitter`` in m, ``uav_headings``
-    in rad, ``turn_rate_deg`` in deg/s). Empty names and descriptions are left out.
+    in rad, ``turn_rate_deg`` in deg/s). Empty names and descriptions are left out, and so
+    is ``events`` when there are none (and every event field that is ``None``).
     ``scenario_from_dict(scenario_to_dict(s)) == s``.
     """
     if not isinstance(scenario, Scenario):
@@ -963,6 +1051,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         teams.append(entry)
     out["teams"] = teams
     out["threats"] = [{"center": t.center.tolist(), "kappa": t.kappa} for t in scenario.threats]
+    if scenario.events:
+        out["events"] = [event_to_dict(e) for e in scenario.events]
     return out
 
 
@@ -1034,6 +1124,11 @@ def dump_scenario_toml(scenario: Scenario) -> str:
 
 
 def save_scenario(scenario: Scenario, path: str | os.PathLike) -> None:
-    """Write :func:`dump_scenario_toml` output to ``path`` (UTF-8)."""
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write(dump_scenario_toml(scenario))
+    """Write :func:`dump_scenario_toml` output to ``path`` (UTF-8), atomically.
+
+    The text goes to a temporary file next to ``path`` that then replaces it
+    (:mod:`planner._atomic`): an interrupted save leaves the old file or the new one whole.
+    """
+    from ._atomic import atomic_write_text
+
+    atomic_write_text(path, dump_scenario_toml(scenario))

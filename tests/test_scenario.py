@@ -487,7 +487,8 @@ def test_unknown_key_without_close_match_lists_valid_keys(tmp_path):
         load_scenario(write(tmp_path, MINIMAL_TOML.replace("beta = 5", "beta = 5\nzzz = 1")))
 
 
-@pytest.mark.parametrize("extra, key", [("[[events]]\nt = 10\n", "events"), ("[horizon]\nsteps = 5\n", "horizon"), ("[run]\nseed = 1\n", "run")])
+# [[events]] is no longer reserved (issue 7): tests/test_events.py covers it.
+@pytest.mark.parametrize("extra, key", [("[horizon]\nsteps = 5\n", "horizon"), ("[run]\nseed = 1\n", "run")])
 def test_reserved_tables_are_rejected_for_now(tmp_path, extra, key):
     text = MINIMAL_TOML + "\n" + extra
     with pytest.raises(ScenarioError, match=f"'{key}' is reserved") as info:

@@ -108,7 +108,7 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
     sizes = [len(s) for s in team_sensors]
     U, N, Hn = sum(sizes), len(sizes), len(blocks)
     keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
-    sep_pairs = tuple((a, b) for a in range(U) for b in range(a + 1, U)) if sep_pairs is None else tuple(sep_pairs)
+    sep_pairs = _all_pairs(U) if sep_pairs is None else tuple(sep_pairs)
     p0 = ca.SX.sym("uav_positions_km", U, 2)
     psi0 = ca.SX.sym("uav_headings", U)
     S_m = ca.SX.sym("emitter_estimates", N, 2)  # metres: the FIM differentiates with respect to it
@@ -207,6 +207,10 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
     object.__setattr__(problem, "build_time", time.perf_counter() - t0)
     log.info("built horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s", U, Hn, problem.n_x, problem.n_g, problem.build_time)
     return problem
+
+
+def _all_pairs(n: int) -> tuple[tuple[int, int], ...]:
+    return tuple((a, b) for a in range(n) for b in range(a + 1, n))
 
 
 def default_blocks(horizon: int) -> tuple[int, ...]:
@@ -337,20 +341,54 @@ class RecedingHorizonPlanner:
         options = dict(DEFAULT_IPOPT)
         options.update(ipopt_options or {})
         self._ipopt_items = tuple(sorted(options.items()))
-        self._previous = None  # (team_sensors, x, lam_x, lam_g) of the last successful solve
+        self._previous = None  # ((team_sensors, constraints), x, lam_x, lam_g) of the last successful solve
+        self._constraints = None  # (keep_uavs, sep_pairs) in force
         self.builds = 0
 
     def reset(self) -> None:
         """Forget the previous solution: the next call starts cold from the myopic rollout."""
         self._previous = None
+        self._constraints = None
 
-    def problem(self, team_sensors) -> _Problem:
-        """The compiled NLP for one sensor pattern (built on first use, then cached)."""
+    def problem(self, team_sensors, constraints=None) -> _Problem:
+        """The compiled NLP for one sensor pattern and constraint set (built on first use, then cached).
+
+        ``constraints`` is ``(keep_uavs, sep_pairs)``: the UAVs whose keep-out and the pairs
+        whose separation the NLP constrains (default: the set in force, else all).
+        """
+        if constraints is None:
+            constraints = self._constraints or (tuple(range(self.layout.n_uavs)), _all_pairs(self.layout.n_uavs))
         info = _build.cache_info()
-        problem = _build(tuple(team_sensors), self.layout.threat_centers.shape[0], self.blocks, self.hard_threats, self._ipopt_items)
+        problem = _build(tuple(team_sensors), self.layout.threat_centers.shape[0], self.blocks, self.hard_threats,
+                         self._ipopt_items, *constraints)
         if _build.cache_info().misses > info.misses:
             self.builds += 1
         return problem
+
+    def _constraint_set(self, P, S) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
+        """Keep-out and separation constraints the plan can possibly touch.
+
+        Over the planned span a UAV moves at most ``span * v T``; a keep-out or a pair that
+        is farther than that (twice that, for a pair) beyond its limit cannot become active.
+        The set in force is kept while it covers what is needed (so it rarely changes and
+        the solver is rarely rebuilt); otherwise it is recomputed with a 50 % reach margin.
+        """
+        lay = self.layout
+        reach = self.span * lay.step_length
+        radii = (lay.hard_radii + self.myopic.keep_out_margin)[lay.team_of_uav]
+        to_centre = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
+        gaps = np.linalg.norm(P[:, None] - P[None], axis=-1) - self.min_separation
+        pairs = _all_pairs(lay.n_uavs)
+        keep_needed = {j for j in range(lay.n_uavs) if to_centre[j] <= reach}
+        sep_needed = {(a, b) for a, b in pairs if gaps[a, b] <= 2 * reach}
+        if self._constraints is not None:
+            keep, sep = self._constraints
+            if keep_needed <= set(keep) and sep_needed <= set(sep):
+                return self._constraints
+        keep = tuple(j for j in range(lay.n_uavs) if to_centre[j] <= 1.5 * reach)
+        sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach)
+        self._constraints = (keep, sep)
+        return self._constraints
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> HorizonPlan:
         """Plan H steps for every UAV and return the first.
@@ -456,11 +494,12 @@ class RecedingHorizonPlanner:
         t0 = time.perf_counter()
         lay = self.layout
         U, Hn = lay.n_uavs, self.horizon
-        problem = self.problem(team_sensors)
+        constraints = self._constraint_set(P, S)
+        problem = self.problem(team_sensors, constraints)
         self._team_sensors_now = team_sensors
         p = self._parameters(P, headings, S, priors)
         lbg, ubg = self._bounds(problem)
-        warm = self.warm_start and self._previous is not None and self._previous[0] == team_sensors
+        warm = self.warm_start and self._previous is not None and self._previous[0] == (team_sensors, constraints)
         if warm:
             _, x_prev, lam_x_prev, lam_g_prev = self._previous
             prev_headings = self._previous_headings
@@ -507,7 +546,7 @@ class RecedingHorizonPlanner:
             status = f"{status} (start kept)"
         singular = np.zeros(lay.n_teams, dtype=bool)
         if accepted:
-            self._previous = (team_sensors, x, np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
+            self._previous = ((team_sensors, constraints), x, np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
             self._previous_headings = headings.copy()
             psi, trajectory = self._unpack(problem, x)
             heading_traj = wrap_angle(psi)

@@ -5,15 +5,18 @@ from __future__ import annotations
 import json
 import math
 import pickle
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import planner.montecarlo  # noqa: F401  (binds the module; the attribute planner.montecarlo is the function)
 from planner import load_scenario
-from planner import montecarlo as mc_module
 from planner.montecarlo import CampaignMismatchError, MonteCarloSummary, montecarlo, run_seed
+
+mc_module = sys.modules["planner.montecarlo"]
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG1A = ROOT / "examples" / "scenarios" / "fig1a_sc_sc.toml"

@@ -21,6 +21,25 @@ MIN_UAVS = {"AOA": 1, "TDOA": 2, "SC": 2}
 MIN_RANGE = 1e-6
 
 
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _float_array(name: str, value, what: str) -> np.ndarray:
+    """``value`` as a float array; refuse what only converts by accident (bools, complex, text)."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be {what} of numbers, got {type(value).__name__} {_short(value)}") from exc
+    if raw.dtype.kind in "bcUSV" or (raw.dtype.kind == "O" and any(isinstance(v, (bool, complex, str, bytes)) for v in raw.ravel())):
+        raise TypeError(f"{name} must be {what} of real numbers, got {raw.dtype.name} values {_short(value)}")
+    try:
+        return np.array(raw, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be {what} of numbers, got {type(value).__name__} {_short(value)}") from exc
+
+
 def as_float(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
     """Return ``value`` as a finite float, or raise naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
@@ -37,10 +56,7 @@ def as_float(name: str, value, *, positive: bool = False, nonnegative: bool = Fa
 
 def as_points(name: str, value, *, rows: int | None = None, allow_empty: bool = False) -> np.ndarray:
     """Return ``value`` as a finite ``(n, 2)`` float array, or raise naming ``name``."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be an (n, 2) array of numbers, got {type(value).__name__}") from exc
+    arr = _float_array(name, value, "an (n, 2) array")
     if arr.size == 0 and allow_empty:
         return np.zeros((0, 2))
     if arr.ndim != 2 or arr.shape[1] != 2:
@@ -57,10 +73,7 @@ def as_points(name: str, value, *, rows: int | None = None, allow_empty: bool = 
 
 def as_point(name: str, value) -> np.ndarray:
     """Return ``value`` as a finite ``(2,)`` float array, or raise naming ``name``."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a point (x, y) of numbers, got {type(value).__name__}") from exc
+    arr = _float_array(name, value, "a point (x, y)")
     if arr.shape != (2,):
         raise ValueError(f"{name} must have shape (2,), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -78,8 +91,9 @@ def as_sensors(value, n_uavs: int, *, name: str = "sensors", require_information
         raise TypeError(f"{name} must be a sequence of sensor kinds {SENSOR_KINDS}, got {value!r}")
     kinds = tuple(str(k).upper() if isinstance(k, str) else k for k in value)
     for j, k in enumerate(kinds):
-        if k not in SENSOR_KINDS:
-            raise ValueError(f"{name}[{j}] must be one of {SENSOR_KINDS}, got {value[j]!r}")
+        # Only strings are compared: an array element would compare elementwise.
+        if not isinstance(k, str) or k not in SENSOR_KINDS:
+            raise ValueError(f"{name}[{j}] must be one of {SENSOR_KINDS}, got {_short(value[j])}")
     if len(kinds) != n_uavs:
         raise ValueError(f"{name} must name one sensor kind per UAV ({n_uavs}), got {len(kinds)}")
     if require_information:
@@ -109,7 +123,7 @@ def as_fim(name: str, value) -> np.ndarray:
     """Return ``value`` as a finite symmetric positive semi-definite (2, 2) array."""
     if value is None:
         return np.zeros((2, 2))
-    arr = np.array(value, dtype=float)
+    arr = _float_array(name, value, "a (2, 2) array")
     if arr.shape != (2, 2):
         raise ValueError(f"{name} must have shape (2, 2), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):

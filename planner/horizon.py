@@ -76,6 +76,7 @@ class _Problem:
     solver: ca.Function
     objective: ca.Function  # (x, p) -> objective to maximise
     constraints: ca.Function  # (x, p) -> g
+    evaluate: ca.Function  # (x, p) -> (objective, g)
     information: ca.Function  # (x, p) -> lifted information entries consistent with the trajectory
     n_x: int
     n_g: int
@@ -194,6 +195,7 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
         solver=solver,
         objective=ca.Function("horizon_objective", [x, p], [objective], ["x", "p"], ["objective"]),
         constraints=ca.Function("horizon_constraints", [x, p], [g], ["x", "p"], ["g"]),
+        evaluate=ca.Function("horizon_evaluate", [x, p], [objective, g], ["x", "p"], ["objective", "g"]),
         information=ca.Function("horizon_information", [x, p], [ca.vertcat(*consistent)], ["x", "p"], ["information"]),
         n_x=int(x.numel()),
         n_g=int(g.numel()),
@@ -207,6 +209,11 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
     object.__setattr__(problem, "build_time", time.perf_counter() - t0)
     log.info("built horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s", U, Hn, problem.n_x, problem.n_g, problem.build_time)
     return problem
+
+
+def _within(x, g, lbg, ubg, tol: float = 1e-5) -> bool:
+    """``x`` finite and the constraint values ``g`` within their bounds (scaled constraints)."""
+    return bool(np.all(np.isfinite(x)) and np.all(np.isfinite(g)) and np.all(g >= lbg - tol) and np.all(g <= ubg + tol))
 
 
 def _all_pairs(n: int) -> tuple[tuple[int, int], ...]:
@@ -532,10 +539,11 @@ class RecedingHorizonPlanner:
         status = str(stats.get("return_status", "unknown"))
         iterations = int(stats.get("iter_count", 0))
         x = np.array(sol["x"]).ravel()
-        objective = float(problem.objective(x, p))
-        initial_objective = float(problem.objective(x0, p))
-        feasible = self._feasible(problem, x, p, lbg, ubg)
-        start_feasible = self._feasible(problem, x0, p, lbg, ubg)
+        objective = -float(sol["f"])
+        feasible = _within(x, np.array(sol["g"]).ravel(), lbg, ubg)
+        f0, g0 = problem.evaluate(x0, p)
+        initial_objective = float(f0)
+        start_feasible = _within(x0, np.array(g0).ravel(), lbg, ubg)
         accepted = bool(stats.get("success", False)) and feasible and np.isfinite(objective)
         if not accepted and not feasible and "nfeasib" not in status:
             status = f"{status} (infeasible point)"
@@ -584,12 +592,6 @@ class RecedingHorizonPlanner:
             singular=singular,
         )
 
-    @staticmethod
-    def _feasible(problem: _Problem, x, p, lbg, ubg, tol: float = 1e-5) -> bool:
-        if not np.all(np.isfinite(x)):
-            return False
-        g = np.array(problem.constraints(x, p)).ravel()
-        return bool(np.all(np.isfinite(g)) and np.all(g >= lbg - tol) and np.all(g <= ubg + tol))
 
     def _shift_steps(self, v: np.ndarray, per_node: int, horizon: int) -> np.ndarray:
         """Shift a node-major vector (multipliers) by one step; the tail is kept.

@@ -989,7 +989,11 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     OSError
         The file cannot be read.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a file name (str or path-like), got {type(path).__name__} {_short(path)}")
     source = os.fspath(path)
+    if not isinstance(source, str):
+        raise TypeError(f"path must be a file name (str or path-like), got {type(path).__name__} {_short(path)}")
     with open(path, "rb") as fh:
         raw = fh.read()
     try:

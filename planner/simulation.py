@@ -216,7 +216,7 @@ def _resolve_mode(mode, planner) -> str:
     is_horizon = isinstance(planner, RecedingHorizonPlanner)
     if mode is None:
         return "horizon" if is_horizon else "myopic"
-    if mode not in MODES:
+    if not isinstance(mode, str) or mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if planner is not None and (mode == "horizon") != is_horizon:
         raise ValueError(f"mode={mode!r} does not match the planner given ({type(planner).__name__}); leave mode out to follow the planner")
@@ -530,7 +530,7 @@ def simulate(
         raise TypeError(f"scenario must be a planner.Scenario, got {type(scenario).__name__}")
     steps = _check_steps(steps)
     mode = _resolve_mode(mode, planner)
-    if gradient not in GRADIENTS:
+    if not isinstance(gradient, str) or gradient not in GRADIENTS:
         raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")

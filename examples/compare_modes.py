@@ -6,7 +6,8 @@ same measurement-noise seed, and prints per team: the time for ``A_1sigma`` to f
 target (1e-3 m^2 by default), the final RMSE, the mean log det of the information, the
 closest approach to a threat and to any other UAV, and the median and maximum planning time.
 Writes ``compare_<scenario>.png`` per scenario: the trajectories side by side and
-``A_1sigma`` over time for both modes.
+``A_1sigma`` over time for both modes; and each run's ``result.npz``/``result.json`` in
+``<scenario>/<mode>/``.
 
 Run ``python examples/compare_modes.py --steps 3000 --out out/compare`` (about 10 minutes on
 two cores; the horizon mode takes some 30-40 ms a step).
@@ -36,6 +37,7 @@ def compare(name: str, steps: int, seed: int, horizon: int, target_area: float, 
         t0 = time.perf_counter()
         results[mode] = simulate(scenario, steps=steps, mode=mode, seed=seed, horizon=horizon)
         print(f"{name}: {mode} {steps} steps in {time.perf_counter() - t0:.1f} s")
+        results[mode].save(out_dir / name / mode)
     rows = compare_results(results, target_area)
     names = [team.name or f"team {i + 1}" for i, team in enumerate(scenario.teams)]
     print(f"\n{name} (seed {seed}, {steps} steps)")

@@ -33,7 +33,14 @@ def _float_array(name: str, value, what: str) -> np.ndarray:
     except (TypeError, ValueError) as exc:
         raise TypeError(f"{name} must be {what} of numbers, got {type(value).__name__} {_short(value)}") from exc
     if raw.dtype.kind in "bcUSV" or (raw.dtype.kind == "O" and any(isinstance(v, (bool, complex, str, bytes)) for v in raw.ravel())):
-        raise TypeError(f"{name} must be {what} of real numbers, got {raw.dtype.name} values {_short(value)}")
+        if isinstance(value, np.ndarray):
+            given = f"a {raw.dtype} array"
+        elif isinstance(value, (str, bytes)):
+            given = type(value).__name__
+        else:
+            word = {"b": "boolean", "c": "complex", "U": "text", "S": "bytes", "V": "raw", "O": "mixed"}[raw.dtype.kind]
+            given = f"{type(value).__name__} of {word} values"
+        raise TypeError(f"{name} must be {what} of real numbers, got {given} {_short(value)}")
     try:
         return np.array(raw, dtype=float)
     except (TypeError, ValueError) as exc:

@@ -506,7 +506,10 @@ class RecedingHorizonPlanner:
         self._team_sensors_now = team_sensors
         p = self._parameters(P, headings, S, priors)
         lbg, ubg = self._bounds(problem)
-        warm = self.warm_start and self._previous is not None and self._previous[0] == (team_sensors, constraints)
+        # The variables and constraints depend on the constraint set only, so a plan made under
+        # another sensor allocation is still a valid warm start (its information multipliers
+        # are recomputed below).
+        warm = self.warm_start and self._previous is not None and self._previous[0][1] == constraints
         if warm:
             _, x_prev, lam_x_prev, lam_g_prev = self._previous
             prev_headings = self._previous_headings

@@ -413,12 +413,13 @@ def _planner_like(planner, scenario):
     """A planner of the same kind and settings as ``planner``, built for ``scenario``."""
     if hasattr(planner, "for_scenario"):
         return planner.for_scenario(scenario)
+    # type(planner): a subclass keeps its own behaviour (same constructor assumed).
     if isinstance(planner, MyopicPlanner):
-        return MyopicPlanner(scenario, gradient=planner.gradient, delta=planner.delta, keep_out_margin=planner.keep_out_margin)
+        return type(planner)(scenario, gradient=planner.gradient, delta=planner.delta, keep_out_margin=planner.keep_out_margin)
     from .horizon import RecedingHorizonPlanner
 
     if isinstance(planner, RecedingHorizonPlanner):
-        return RecedingHorizonPlanner(
+        return type(planner)(
             scenario,
             horizon=planner.horizon,
             gradient=planner.myopic.gradient,

@@ -954,8 +954,8 @@ def scenario_from_dict(d: Mapping[str, Any], source: str = "<dict>") -> Scenario
     Parameters
     ----------
     d : mapping
-        Top-level keys, ``"noise"`` (mapping), ``"teams"`` and ``"threats"`` (lists of
-        mappings), as in ``docs/scenario-format.md``.
+        Top-level keys, ``"noise"`` (mapping), ``"teams"``, ``"threats"`` and ``"events"``
+        (lists of mappings), as in ``docs/scenario-format.md``.
     source : str
         Name used in error messages in place of a file name.
 
@@ -986,6 +986,8 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         Invalid TOML, unknown keys (with the closest valid key suggested), wrong types,
         missing keys or invalid values; the message names the file, the key path and, where
         it can be found, the line.
+    TypeError
+        ``path`` is not a file name.
     OSError
         The file cannot be read.
     """

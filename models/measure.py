@@ -15,6 +15,8 @@ from .sensors import ANGLE_KINDS, measurement_blocks, value_kinds
 
 def wrap_angle(x):
     """Wrap angles into (-pi, pi]."""
+    if x is None:
+        raise TypeError("x must be an angle or an array of angles (rad), got None")
     return np.pi - np.mod(np.pi - np.asarray(x, dtype=float), 2 * np.pi)
 
 
@@ -69,7 +71,10 @@ class Measurement:
     def __post_init__(self) -> None:
         P = as_points("uav_positions", self.uav_positions)
         kinds = as_sensors(self.sensors, P.shape[0])
-        values = np.atleast_1d(np.array(self.values, dtype=float))
+        try:
+            values = np.atleast_1d(np.array(self.values, dtype=float))
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"values must be an array of numbers, got {type(self.values).__name__} {self.values!r}") from exc
         if values.shape != (len(value_kinds(kinds)),):
             raise ValueError(f"values must have shape ({len(value_kinds(kinds))},) for sensors {kinds}, got {values.shape}")
         if not np.all(np.isfinite(values)):

@@ -102,6 +102,8 @@ def build_log_objective(sensors: tuple[str, ...], n_threats: int, n_other: int) 
 
 def as_threats(threats) -> tuple[np.ndarray, np.ndarray]:
     """``threats`` as ``(centers (n, 2), kappas (n,))``; accepts ``(center_xy, kappa)`` pairs or objects with ``center``/``kappa``."""
+    if threats is None or isinstance(threats, (str, bytes)) or not hasattr(threats, "__iter__"):
+        raise TypeError(f"threats must be a sequence of (center_xy, kappa) pairs, got {type(threats).__name__} {threats!r}")
     centers, kappas = [], []
     for l, threat in enumerate(threats):
         if hasattr(threat, "center") and hasattr(threat, "kappa"):

@@ -37,6 +37,10 @@ class Layout:
 
 def layout_of(scenario) -> Layout:
     """The :class:`Layout` of ``scenario``."""
+    from .scenario import Scenario
+
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a planner.Scenario (see load_scenario), got {type(scenario).__name__} {scenario!r}")
     sizes = tuple(int(np.shape(team.uav_positions)[0]) for team in scenario.teams)
     bounds = np.concatenate([[0], np.cumsum(sizes)])
     slices = tuple(slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]))
@@ -60,13 +64,16 @@ def check_plan_inputs(layout: Layout, uav_positions, uav_headings, emitter_estim
     """Validate the arguments of a ``plan`` call; return them as arrays and per-team sensor tuples."""
     U, N = layout.n_uavs, layout.n_teams
     P = as_points("uav_positions", uav_positions, rows=U)
-    headings = np.array(uav_headings, dtype=float)
+    try:
+        headings = np.array(uav_headings, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"uav_headings must be an array of {U} headings (rad), got {type(uav_headings).__name__} {uav_headings!r}") from exc
     if headings.shape != (U,):
         raise ValueError(f"uav_headings must have shape ({U},), got shape {headings.shape}")
     if not np.all(np.isfinite(headings)):
         raise ValueError(f"uav_headings must be finite, got {headings.tolist()}")
     S = as_points("emitter_estimates", emitter_estimates, rows=N)
-    if isinstance(sensors, str) or len(sensors) != U:
+    if sensors is None or isinstance(sensors, str) or not hasattr(sensors, "__len__") or len(sensors) != U:
         raise ValueError(f"sensors must name one sensor kind per UAV ({U}), got {sensors!r}")
     team_sensors = tuple(
         as_sensors(tuple(sensors[sl]), sl.stop - sl.start, name=f"sensors of team {i}")
@@ -75,7 +82,10 @@ def check_plan_inputs(layout: Layout, uav_positions, uav_headings, emitter_estim
     if fim_prior is None:
         priors = np.zeros((N, 2, 2))
     else:
-        arr = np.array(fim_prior, dtype=float)
+        try:
+            arr = np.array(fim_prior, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"fim_prior must be an ({N}, 2, 2) array, got {type(fim_prior).__name__} {fim_prior!r}") from exc
         if arr.shape != (N, 2, 2):
             raise ValueError(f"fim_prior must have shape ({N}, 2, 2), got shape {arr.shape}")
         priors = np.stack([as_fim(f"fim_prior[{i}]", arr[i]) for i in range(N)])

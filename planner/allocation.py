@@ -35,24 +35,27 @@ def is_permissible(sensors: tuple[str, ...]) -> bool:
     return measurement_size(sensors) >= 2
 
 
-@lru_cache(maxsize=None)
 def permissible_combinations(n_uavs: int) -> tuple[tuple[str, ...], ...]:
     """Permissible sensor combinations of a team of ``n_uavs``.
 
     Table I for three UAVs; for other sizes every assignment that :func:`is_permissible`
     accepts, in a fixed order (all one kind first: SC, AOA, TDOA; then by product order).
     """
-    if not isinstance(n_uavs, (int, np.integer)) or n_uavs < 1:
-        raise ValueError(f"n_uavs must be a whole number >= 1, got {n_uavs!r}")
+    if isinstance(n_uavs, bool) or not isinstance(n_uavs, (int, np.integer)):
+        raise TypeError(f"n_uavs must be a whole number, got {type(n_uavs).__name__} {n_uavs!r}")
+    if n_uavs < 2:
+        raise ValueError(f"n_uavs must be >= 2: a team of {n_uavs} UAV cannot localize an emitter with any sensor combination")
+    return _combinations(int(n_uavs))
+
+
+@lru_cache(maxsize=None)
+def _combinations(n_uavs: int) -> tuple[tuple[str, ...], ...]:
     if n_uavs == 3:
         return TABLE_I
     order = ("SC", "AOA", "TDOA")
     uniform = [tuple([k] * n_uavs) for k in order]
     rest = [c for c in itertools.product(order, repeat=n_uavs) if c not in uniform]
-    combos = tuple(c for c in uniform + rest if is_permissible(c))
-    if not combos:
-        raise ValueError(f"a team of {n_uavs} UAV cannot localize an emitter with any sensor combination")
-    return combos
+    return tuple(c for c in uniform + rest if is_permissible(c))
 
 
 @lru_cache(maxsize=None)
@@ -108,8 +111,12 @@ def allocate(uav_positions, emitter, noise: NoiseModel, combinations=None, *, fi
     s = as_point("emitter", emitter)
     check_ranges(P, s)
     K = P.shape[0]
+    if K < 2:
+        raise ValueError(f"uav_positions must hold at least 2 UAVs to localize an emitter, got {K}")
     if combinations is None:
         combos = permissible_combinations(K)
+    elif isinstance(combinations, (str, bytes)) or not hasattr(combinations, "__iter__"):
+        raise TypeError(f"combinations must be a sequence of sensor combinations, got {type(combinations).__name__} {combinations!r}")
     else:
         combos = tuple(as_sensors(c, K, name=f"combinations[{n}]") for n, c in enumerate(combinations))
         if not combos:

@@ -42,6 +42,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from models._checks import as_float
 from models.fim import build_fim, hybrid_fim_sx
 from models.noise import NOISE_SIZE
 from models.objective import range_force_sx, soft_factors_sx
@@ -321,30 +322,32 @@ class RecedingHorizonPlanner:
         terminal_steps: float | None = None,
         ipopt_options: dict | None = None,
     ):
+        self.layout = layout_of(scenario)
+        self.myopic = MyopicPlanner(scenario, gradient=gradient)
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
-        if not (isinstance(min_separation, (int, float)) and np.isfinite(min_separation) and min_separation > 0):
-            raise ValueError(f"min_separation must be a finite number > 0, got {min_separation!r}")
+        self.min_separation = as_float("min_separation", min_separation, positive=True)
         if ipopt_options is not None and not isinstance(ipopt_options, dict):
             raise TypeError(f"ipopt_options must be a dict, got {type(ipopt_options).__name__}")
+        for name, flag in (("hard_threats", hard_threats), ("warm_start", warm_start)):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise TypeError(f"{name} must be True or False, got {type(flag).__name__} {flag!r}")
         self.scenario = scenario
         self.horizon = int(horizon)
         if blocks is None:
             blocks = default_blocks(self.horizon)
-        blocks = tuple(int(b) for b in blocks) if not isinstance(blocks, str) else blocks
+        try:
+            blocks = tuple(int(b) for b in blocks) if not isinstance(blocks, str) else blocks
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"blocks must be a sequence of {self.horizon} whole step counts, got {blocks!r}") from exc
         if isinstance(blocks, str) or len(blocks) != self.horizon or blocks[0] != 1 or any(b < 1 for b in blocks):
             raise ValueError(f"blocks must give {self.horizon} whole step counts >= 1, the first 1, got {blocks!r}")
         self.blocks = blocks
         self.span = int(sum(blocks))
         self._ends = np.cumsum(blocks) - 1  # step index (0-based) at which each node ends
-        self.min_separation = float(min_separation)
         self.hard_threats = bool(hard_threats)
         self.warm_start = bool(warm_start)
-        self.terminal_steps = float(3 * self.span if terminal_steps is None else terminal_steps)
-        if not (np.isfinite(self.terminal_steps) and self.terminal_steps >= 0):
-            raise ValueError(f"terminal_steps must be >= 0, got {terminal_steps!r}")
-        self.layout = layout_of(scenario)
-        self.myopic = MyopicPlanner(scenario, gradient=gradient)
+        self.terminal_steps = 3.0 * self.span if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
         options = dict(DEFAULT_IPOPT)
         options.update(ipopt_options or {})
         self._ipopt_items = tuple(sorted(options.items()))

@@ -17,6 +17,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from models._checks import as_float
 from models.noise import NOISE_SIZE
 from models.objective import SINGULAR_RATIO, log_det_sx, log_objective_sx
 
@@ -191,18 +192,13 @@ class MyopicPlanner:
     """
 
     def __init__(self, scenario, gradient: str = "exact", delta: float = 1.0, keep_out_margin: float | None = None):
-        if gradient not in GRADIENTS:
+        self.layout: Layout = layout_of(scenario)
+        if not isinstance(gradient, str) or gradient not in GRADIENTS:
             raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
-        if not (isinstance(delta, (int, float)) and np.isfinite(delta) and delta > 0):
-            raise ValueError(f"delta must be a finite number > 0, got {delta!r}")
         self.scenario = scenario
         self.gradient = gradient
-        self.delta = float(delta)
-        self.layout: Layout = layout_of(scenario)
-        margin = self.layout.step_length if keep_out_margin is None else float(keep_out_margin)
-        if not (np.isfinite(margin) and margin >= 0):
-            raise ValueError(f"keep_out_margin must be >= 0, got {keep_out_margin!r}")
-        self.keep_out_margin = margin
+        self.delta = as_float("delta", delta, positive=True)
+        self.keep_out_margin = self.layout.step_length if keep_out_margin is None else as_float("keep_out_margin", keep_out_margin, nonnegative=True)
         self._kernels: dict = {}
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> MyopicPlan:

@@ -420,8 +420,7 @@ def test_events_refuse_junk_naming_the_field(d):
 
 
 # ---- known gaps: functions outside this change whose refusals do not name the argument yet.
-# Each case is a strict xfail: it starts failing (XPASS) once the function is fixed, and the
-# mark is to be removed then. The fix each needs is in the reason.
+# Inputs that once slipped through with an unnamed or foreign exception; each now names its argument.
 
 def _myopic_planner():
     team = Team(emitter=[0, 0], initial_guess=[500, 500], uav_positions=[[2e4, 0], [2e4, 3e3], [2.2e4, 1e3]], sensors=("AOA",) * 3, beta=5, hard_radius=5e3)
@@ -430,7 +429,7 @@ def _myopic_planner():
 
 _P3 = [[2e4, 0], [2e4, 3e3], [2.2e4, 1e3]]
 _NOISE = NoiseModel(1e-5, 1e-3, 1e-7)
-KNOWN_GAPS = [
+VALIDATION_CASES = [
     ("values", lambda: Measurement(_P3, ("AOA",) * 3, "x"), "models/measure.py Measurement: convert values in try/except naming 'values'"),
     ("x", lambda: __import__("models").wrap_angle(None), "models/measure.py wrap_angle: returns NaN for None; convert x with a check naming 'x'"),
     ("threats", lambda: log_objective(_P3, ("AOA",) * 3, [0, 0], _NOISE, threats=None), "models/objective.py as_threats: refuse a non-iterable naming 'threats'"),
@@ -450,8 +449,8 @@ KNOWN_GAPS = [
 
 @pytest.mark.parametrize(
     "name, bad_call",
-    [pytest.param(name, fn, id=f"{name}-{i}", marks=pytest.mark.xfail(strict=True, reason=why)) for i, (name, fn, why) in enumerate(KNOWN_GAPS)],
+    [pytest.param(name, fn, id=f"{name}-{i}") for i, (name, fn, _) in enumerate(VALIDATION_CASES)],
 )
-def test_known_validation_gaps(name, bad_call):
+def test_former_validation_gaps_name_the_argument(name, bad_call):
     with pytest.raises((ValueError, TypeError), match=name):
         bad_call()

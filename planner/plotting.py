@@ -188,14 +188,23 @@ def cumulative_fim(result, team: int, k: int = -1, *, scenario=None) -> np.ndarr
     uavs = np.flatnonzero(result.team_of_uav == team)
     noise = scenario.noise.as_vector()
     emitter = result.emitters[team]
-    kinds_per_step = [tuple(row) for row in result.sensors[: k + 1, uavs]]
+    measured = getattr(result, "measured", None)
+    if measured is None or np.size(measured) == 0:
+        measured = np.ones(result.sensors.shape, dtype=bool)
+    # Only the UAVs that reported at a step count (faults: lost UAVs, dropouts).
+    keys = []
+    for j in range(k + 1):
+        who = uavs[np.asarray(measured[j, uavs], dtype=bool)]
+        keys.append((tuple(int(u) for u in who), tuple(str(kd) for kd in result.sensors[j, who])))
     total = np.zeros((2, 2))
     # Dynamic teams change kinds; group the steps by combination and evaluate each group with
     # one mapped call (columns of P are [x_0 y_0 x_1 y_1 ...] for the mapped steps).
-    for kinds in sorted(set(kinds_per_step)):
-        steps = np.array([j for j, kd in enumerate(kinds_per_step) if kd == kinds])
-        P = result.positions[steps][:, uavs]  # (n, K, 2)
-        P_cat = np.transpose(P, (1, 0, 2)).reshape(len(uavs), 2 * steps.size)
+    for who, kinds in sorted(set(keys)):
+        if not who:
+            continue
+        steps = np.array([j for j, key in enumerate(keys) if key == (who, kinds)])
+        P = result.positions[steps][:, list(who)]  # (n, K, 2)
+        P_cat = np.transpose(P, (1, 0, 2)).reshape(len(who), 2 * steps.size)
         fim = np.array(build_fim(kinds).map(steps.size)(P_cat, emitter, noise))  # (2, 2n)
         total += fim.reshape(2, steps.size, 2).sum(axis=1)
     return 0.5 * (total + total.T)

@@ -382,3 +382,15 @@ def test_animation_has_the_requested_frames(mixed, tmp_path):
         animate_trajectories(mixed, target, frames=0)
     with pytest.raises(ValueError, match="gif"):
         animate_trajectories(mixed, tmp_path / "run.mp4")
+
+
+def test_cumulative_fim_counts_only_the_uavs_that_measured():
+    """With a lost UAV and a dropout, the ellipse's information still equals result.area_1sigma."""
+    from planner.events import SensorDropout, UavLost
+
+    scenario = load_scenario(SCENARIOS / "fig1e_mixed.toml").replace(events=(UavLost(step=20, uav=1), SensorDropout(uav=4, start=5, stop=15)))
+    result = simulate(scenario, steps=40, seed=0)
+    assert not result.measured.all()
+    for team in range(2):
+        F = cumulative_fim(result, team)
+        assert np.pi / np.sqrt(np.linalg.det(F)) == pytest.approx(result.area_1sigma[-1, team], rel=1e-9)

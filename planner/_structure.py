@@ -70,15 +70,12 @@ def check_plan_inputs(layout: Layout, uav_positions, uav_headings, emitter_estim
         raise TypeError(f"uav_headings must be an array of {U} headings (rad), got {type(uav_headings).__name__} {uav_headings!r}") from exc
     if headings.shape != (U,):
         raise ValueError(f"uav_headings must have shape ({U},), got shape {headings.shape}")
-    if not np.all(np.isfinite(headings)):
+    if not np.isfinite(headings).all():
         raise ValueError(f"uav_headings must be finite, got {headings.tolist()}")
     S = as_points("emitter_estimates", emitter_estimates, rows=N)
     if sensors is None or isinstance(sensors, str) or not hasattr(sensors, "__len__") or len(sensors) != U:
         raise ValueError(f"sensors must name one sensor kind per UAV ({U}), got {sensors!r}")
-    team_sensors = tuple(
-        as_sensors(tuple(sensors[sl]), sl.stop - sl.start, name=f"sensors of team {i}")
-        for i, sl in enumerate(layout.slices)
-    )
+    team_sensors = _team_sensors(layout.team_sizes, layout.slices, tuple(sensors))
     if fim_prior is None:
         priors = np.zeros((N, 2, 2))
     else:
@@ -89,9 +86,27 @@ def check_plan_inputs(layout: Layout, uav_positions, uav_headings, emitter_estim
         if arr.shape != (N, 2, 2):
             raise ValueError(f"fim_prior must have shape ({N}, 2, 2), got shape {arr.shape}")
         priors = np.stack([as_fim(f"fim_prior[{i}]", arr[i]) for i in range(N)])
-    for i, sl in enumerate(layout.slices):
-        ranges = np.hypot(*(P[sl] - S[i]).T)
-        if np.any(ranges < 1e-6):
-            j = sl.start + int(np.argmin(ranges))
-            raise ValueError(f"uav_positions[{j}] coincides with emitter_estimates[{i}]")
+    d = P - S[layout.team_of_uav]
+    ranges = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+    if ranges.min() < 1e-6:
+        j = int(np.argmin(ranges))
+        raise ValueError(f"uav_positions[{j}] coincides with emitter_estimates[{int(layout.team_of_uav[j])}]")
     return P, headings, S, team_sensors, priors
+
+
+def _team_sensors(sizes: tuple[int, ...], slices, sensors: tuple) -> tuple[tuple[str, ...], ...]:
+    """Per-team validated sensor tuples; the valid ones are remembered (a plan call is hot)."""
+    try:
+        return _TEAM_SENSORS[(sizes, sensors)]
+    except (KeyError, TypeError):
+        pass
+    teams = tuple(as_sensors(tuple(sensors[sl]), sl.stop - sl.start, name=f"sensors of team {i}") for i, sl in enumerate(slices))
+    if len(_TEAM_SENSORS) < 4096:
+        try:
+            _TEAM_SENSORS[(sizes, sensors)] = teams
+        except TypeError:  # unhashable kinds: validated, just not remembered
+            pass
+    return teams
+
+
+_TEAM_SENSORS: dict = {}

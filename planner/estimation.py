@@ -843,8 +843,10 @@ class HybridMLE:
         self.rtol = as_float("rtol", rtol, positive=True)
         self._groups: dict[tuple[str, ...], _Group] = {}
         self._folded: dict[tuple[str, ...], int] = {}
-        self._measurements: list[Measurement] = []
-        self._points: list[np.ndarray] = []
+        # Records live only in the groups' column arrays; the order of arrival is kept as
+        # references to the group keys, so memory per step is a few numbers, not an object.
+        self._order: list[tuple[str, ...]] = []
+        self._points = np.empty((64, 2))
         self._summary: _TaylorSummary | None = None
         self._estimate = EmitterEstimate(self._position, np.full((2, 2), np.inf), False, 0, math.inf, "no update yet")
         self.relinearizations = 0
@@ -852,7 +854,7 @@ class HybridMLE:
     # ------------------------------------------------------------------ public
 
     def __len__(self) -> int:
-        return len(self._measurements)
+        return len(self._order)
 
     @property
     def estimate(self) -> EmitterEstimate:
@@ -866,13 +868,21 @@ class HybridMLE:
 
     @property
     def measurements(self) -> list[Measurement]:
-        """The stored records, in arrival order."""
-        return list(self._measurements)
+        """The stored records, in the order they were added (rebuilt from the stored columns)."""
+        rows = {key: 0 for key in self._groups}
+        out = []
+        for key in self._order:
+            group = self._groups[key]
+            k = rows[key]
+            rows[key] = k + 1
+            P, Z, _ = group.columns(k, k + 1)
+            out.append(Measurement(P[:, 0].reshape(2, group.K).T, key, Z[:, 0]))
+        return out
 
     @property
     def covariance_points(self) -> np.ndarray:
-        """(n, 2) ndarray, m: where each stored record's noise covariance was evaluated."""
-        return np.array(self._points, dtype=float).reshape(-1, 2)
+        """``(n, 2)`` where each record's noise covariance was evaluated, m."""
+        return self._points[: len(self._order)].copy()
 
     def add(self, measurement: Measurement, covariance_at=None) -> None:
         """Store one step's measurements.
@@ -907,8 +917,11 @@ class HybridMLE:
             group = self._groups[sensors] = _Group(sensors)
             self._folded[sensors] = 0
         group.append(p, measurement.values, G.T.ravel())
-        self._measurements.append(measurement)
-        self._points.append(point)
+        n = len(self._order)
+        if n == self._points.shape[0]:
+            self._points = np.concatenate([self._points, np.empty_like(self._points)])
+        self._points[n] = point
+        self._order.append(sensors)
 
     def update(self) -> EmitterEstimate:
         """Re-estimate the emitter from all stored records, warm-started from the last estimate.
@@ -919,7 +932,7 @@ class HybridMLE:
             On failure ``success`` is False and ``position`` is the previous estimate.
         """
         s0 = self._position.copy()
-        if not self._measurements:
+        if not self._order:
             est = EmitterEstimate(s0, np.full((2, 2), np.inf), False, 0, math.inf, "no measurements")
         elif self.loss != "l2":
             est = _run(self._exact_evaluator(), s0, self.max_iter, self.xtol)
@@ -957,7 +970,7 @@ class HybridMLE:
 
     def _relinearize(self, point: np.ndarray) -> None:
         self.relinearizations += 1
-        logger.debug("re-expanding %d records about %s", len(self._measurements), point.tolist())
+        logger.debug("re-expanding %d records about %s", len(self._order), point.tolist())
         self._summary = _TaylorSummary(point)
         for key in self._folded:
             self._folded[key] = 0

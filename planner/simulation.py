@@ -486,7 +486,9 @@ def simulate(
     At every index ``k = 0..steps`` each UAV measures at ``positions[k]`` with its allocated
     sensor, each team's estimate is updated from all its measurements up to ``k``, then (for
     ``k < steps``) the planner moves every UAV to ``positions[k+1]``. Dynamic teams choose
-    the sensors of index ``k`` by eq. (21) at ``positions[k]`` with the estimate of ``k-1``.
+    the sensors of index ``k`` by eq. (21) at ``positions[k]`` with the estimate of ``k-1``;
+    in cumulative information mode and in horizon mode (whose objective is the information
+    gathered so far plus the planned) eq. (21) maximises ``det(gathered + next)``.
     The scenario's ``events`` are injected as they fall due (:mod:`planner.events`,
     ``docs/failure-modes.md``).
 
@@ -554,6 +556,7 @@ def simulate(
     U, N = lay.n_uavs, lay.n_teams
     noise_vec = lay.noise_vector
     cumulative = scenario.information == "cumulative"
+    horizon_mode = mode == "horizon"
     schedule = _Schedule(scenario.events, U)
     event_rng = None
     if schedule.gps:
@@ -648,7 +651,9 @@ def simulate(
                         if all(not dropped.get(int(u)) or c[j] not in dropped[int(u)] for j, u in enumerate(uavs))
                     )
                     combos = allowed or combos
-                prior = info_est[i] if cumulative else None
+                # The horizon mode maximises the information gathered so far plus the next: so
+                # does its allocation (eq. 21 on the cumulative information).
+                prior = info_est[i] if (cumulative or horizon_mode) else None
                 dets = allocation_dets(P_seen, estimate[i], noise, combos, prior)
                 kinds = combos[int(np.argmax(np.where(np.isfinite(dets), dets, -np.inf)))]
             else:

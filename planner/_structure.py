@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from models._checks import as_fim, as_points, as_sensors
-from models.objective import as_threats
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,21 +40,17 @@ def layout_of(scenario) -> Layout:
 
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a planner.Scenario (see load_scenario), got {type(scenario).__name__} {scenario!r}")
-    sizes = tuple(int(np.shape(team.uav_positions)[0]) for team in scenario.teams)
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    slices = tuple(slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]))
-    centers, kappas = as_threats(scenario.threats)
     return Layout(
-        team_sizes=sizes,
-        slices=slices,
-        team_of_uav=np.repeat(np.arange(len(sizes)), sizes),
+        team_sizes=tuple(team.n_uavs for team in scenario.teams),
+        slices=tuple(scenario.team_slices),
+        team_of_uav=scenario.team_of_uav,
         betas=np.array([float(team.beta) for team in scenario.teams]),
         hard_radii=np.array([float(team.hard_radius) for team in scenario.teams]),
-        threat_centers=centers,
-        threat_kappas=kappas,
+        threat_centers=scenario.threat_centers,
+        threat_kappas=scenario.threat_kappas,
         noise_vector=scenario.noise.as_vector(),
-        step_length=float(scenario.speed) * float(scenario.dt),
-        max_turn=float(np.deg2rad(scenario.turn_rate_deg)) * float(scenario.dt),
+        step_length=float(scenario.step_length),
+        max_turn=float(scenario.max_turn),
         clearance=float(scenario.clearance),
     )
 

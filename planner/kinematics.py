@@ -24,13 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from models.measure import wrap_angle
+
 # |sin| of the angle from the radial below which the objective's along-circle sense is ignored.
 TANGENT_DEADBAND = np.sin(np.deg2rad(1.0))
-
-
-def wrap_angle(x):
-    """Wrap angles into (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(x, dtype=float), 2 * np.pi)
 
 
 def unit(headings) -> np.ndarray:

@@ -1,0 +1,72 @@
+"""Seeded runs recorded before the closed loop was restructured give the same arrays today.
+
+``tests/data/golden/record.py`` wrote one file per run (the scenario, the arguments and every
+result array) from the code as it was before the closed loop became named stages. Myopic
+runs must be bit-identical; horizon runs equal within the solver's tolerance. The replay is
+paper mode: the soft factors alone, no safety layer, no zones.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+GOLDEN = Path(__file__).resolve().parent / "data" / "golden"
+_spec = importlib.util.spec_from_file_location("golden_record", GOLDEN / "record.py")
+record = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(record)
+
+FILES = sorted(GOLDEN.glob("*.npz"))
+# Horizon runs: IPOPT stops at tol = 1e-4 on a problem in kilometres; positions agree far
+# better than that in practice, and a real change moves them by metres within a few steps.
+HORIZON_ATOL = {"positions": 1e-3, "headings": 1e-6, "estimates": 1e-3}
+
+
+def _same(name: str, got: np.ndarray, want: np.ndarray, exact: bool) -> None:
+    assert got.shape == want.shape, f"{name}: shape {got.shape} != {want.shape}"
+    if got.dtype.kind in "fc" and not exact:
+        atol = HORIZON_ATOL.get(name, 0.0)
+        np.testing.assert_allclose(got, want, rtol=1e-7, atol=atol, equal_nan=True, err_msg=name)
+    elif got.dtype.kind in "fc":
+        assert np.array_equal(got, want, equal_nan=True), f"{name} differs (max |diff| {np.nanmax(np.abs(got - want))})"
+    else:
+        assert np.array_equal(got, want), f"{name} differs"
+
+
+def test_every_recorded_kind_of_run_is_present():
+    names = {f.stem for f in FILES}
+    for stem in ("fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic", "fig1e_events", "fig1a_near_circles"):
+        assert f"{stem}_myopic" in names and f"{stem}_horizon" in names
+
+
+@pytest.mark.parametrize("path", FILES, ids=[f.stem for f in FILES])
+def test_recorded_run_is_reproduced(path):
+    scenario, kwargs, want, meta = record.load(path)
+    result = record.run(scenario, kwargs)
+    got = record.arrays_of(result)
+    assert set(got) == set(want), set(got) ^ set(want)
+    exact = kwargs["mode"] == "myopic"
+    for name in sorted(want):
+        _same(name, got[name], want[name], exact)
+    got_meta = record.metadata_of(result)
+    for key, value in meta.items():
+        assert got_meta.get(key) == value, key
+
+
+def test_recorded_montecarlo_summary_is_reproduced():
+    from planner import montecarlo
+    from planner.scenario import scenario_from_dict
+
+    doc = json.loads((GOLDEN / "montecarlo_fig1e.json").read_text())
+    scenario = scenario_from_dict(record.tomllib.loads(doc["scenario_toml"]))
+    summary = montecarlo(scenario, runs=4, mode="myopic", steps=200, seed=21, workers=1, keep_runs=False, figure=False)
+    got = json.loads(json.dumps(summary.to_dict()))
+    for volatile in ("wall_time_s", "versions", "backend"):
+        got.pop(volatile, None)
+    for row in got.get("table", []):
+        row.pop("wall_time_s", None)
+    assert got == doc["summary"]

@@ -142,18 +142,3 @@ def as_fim(name: str, value) -> np.ndarray:
         raise ValueError(f"{name} must be positive semi-definite, got {arr.tolist()}")
     return 0.5 * (arr + arr.T)
 
-
-def team_inputs(uav_positions, sensors, emitter, noise):
-    """Validate the common arguments of one team's model functions.
-
-    Returns ``(P (K, 2), s (2,), kinds, noise_vector (5,))``; raises naming the argument.
-    """
-    from .noise import NoiseModel  # noise.py imports this module
-
-    if not isinstance(noise, NoiseModel):
-        raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
-    P = as_points("uav_positions", uav_positions)
-    s = as_point("emitter", emitter)
-    kinds = as_sensors(sensors, P.shape[0])
-    check_ranges(P, s)
-    return P, s, kinds, noise.as_vector()

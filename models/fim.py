@@ -7,7 +7,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import team_inputs
+from ._inputs import team_inputs
 from .noise import NOISE_SIZE, NoiseModel
 from .sensors import measurement_blocks
 

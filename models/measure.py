@@ -8,7 +8,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import as_points, as_sensors, team_inputs
+from ._checks import as_points, as_sensors
+from ._inputs import team_inputs
 from .noise import NOISE_SIZE, NoiseModel
 from .sensors import ANGLE_KINDS, measurement_blocks, value_kinds
 

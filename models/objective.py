@@ -18,7 +18,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import as_fim, as_float, as_point, as_points, team_inputs
+from ._checks import as_fim, as_float, as_point, as_points
+from ._inputs import team_inputs
 from .fim import hybrid_fim_sx
 from .noise import NOISE_SIZE, NoiseModel
 

@@ -1,16 +1,24 @@
-"""Numeric planning algorithms of uavplan: scenario, steering, allocation, estimation, simulation.
+"""Numeric planning algorithms of uavplan: scenario, steering, allocation, estimation, closed loop.
+
+The layers, each importing only those before it::
+
+    models -> scenario -> steering | estimation | allocation -> results
+           -> closed_loop -> plotting -> studies -> cli
 
 >>> from planner import load_scenario, simulate          # doctest: +SKIP
 >>> result = simulate(load_scenario("examples/scenarios/fig1a_sc_sc.toml"), steps=500)  # doctest: +SKIP
 """
 
+import sys
+
+from . import _legacy
 from .allocation import TABLE_I, allocate, permissible_combinations
+from .closed_loop import simulate
 from .estimation import LOSSES, EmitterEstimate, HybridMLE, fisher_information, hybrid_mle
-from .horizon import HorizonPlan, RecedingHorizonPlanner
-from .montecarlo import MonteCarloSummary, montecarlo
-from .myopic import MyopicPlan, MyopicPlanner
+from .results import SimulationResult
 from .scenario import Scenario, ScenarioError, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
-from .simulation import SimulationResult, simulate
+from .steering import HorizonPlan, MyopicPlan, MyopicPlanner, RecedingHorizonPlanner
+from .studies import MonteCarloSummary, montecarlo
 
 __all__ = [
     "Team",
@@ -38,3 +46,5 @@ __all__ = [
     "montecarlo",
     "MonteCarloSummary",
 ]
+
+_legacy.install(sys.modules[__name__])

@@ -36,7 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_write_text
+from .._atomic import atomic_write_text
+from .simulation_result import SimulationResult
 
 __all__ = ["FORMATS", "DEFAULT_EVERY", "DEFAULT_ALTITUDE", "export", "local_to_geodetic", "parse_origin", "waypoint_indices"]
 
@@ -186,8 +187,6 @@ def export(
     list of Path
         The files written.
     """
-    from .simulation import SimulationResult
-
     if fmt not in FORMATS:
         raise ValueError(f"fmt must be one of {FORMATS}, got {fmt!r}")
     origin = parse_origin(origin) if isinstance(origin, str) else _check_origin(origin)
@@ -202,21 +201,31 @@ def export(
     out = Path(out_dir if out_dir is not None else result_dir)
     out.mkdir(parents=True, exist_ok=True)
     ks = waypoint_indices(result.steps, every)
-    positions = np.asarray(result.positions, dtype=float)
-    U = positions.shape[1]
-    written: list[Path] = []
+    source = os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None
     if fmt == "qgc-wpl":
-        for u in range(U):
-            lat, lon, _ = local_to_geodetic(positions[ks, u, :], origin, altitude)
-            path = out / f"uav_{u:02d}.waypoints"
-            atomic_write_text(path, _wpl_text(origin, lat, lon, float(altitude)))
-            written.append(path)
-        return written
+        return _write_wpl(result, out, ks, origin, float(altitude))
+    return [_write_geojson(result, out, ks, origin, float(altitude), every, source)]
 
+
+def _write_wpl(result, out: Path, ks: np.ndarray, origin, altitude: float) -> list[Path]:
+    """One QGC WPL 110 mission per UAV: ``uav_NN.waypoints``."""
+    positions = np.asarray(result.positions, dtype=float)
+    written = []
+    for u in range(positions.shape[1]):
+        lat, lon, _ = local_to_geodetic(positions[ks, u, :], origin, altitude)
+        path = out / f"uav_{u:02d}.waypoints"
+        atomic_write_text(path, _wpl_text(origin, lat, lon, altitude))
+        written.append(path)
+    return written
+
+
+def _write_geojson(result, out: Path, ks: np.ndarray, origin, altitude: float, every: int, source) -> Path:
+    """``mission.geojson``: a LineString per UAV, points for the emitters, estimates and threats."""
+    positions = np.asarray(result.positions, dtype=float)
     scenario = result.scenario
     team_names = [t.name for t in scenario.teams] if scenario is not None else []
     features = []
-    for u in range(U):
+    for u in range(positions.shape[1]):
         lat, lon, alt = local_to_geodetic(positions[ks, u, :], origin, altitude)
         team = int(result.team_of_uav[u])
         features.append(
@@ -229,7 +238,7 @@ def export(
                     "team": team,
                     "team_name": team_names[team] if team < len(team_names) else "",
                     "sensors": _sensor_list(np.asarray(result.sensors)[:, u]),
-                    "altitude_above_home_m": float(altitude),
+                    "altitude_above_home_m": altitude,
                     "steps": [int(k) for k in ks],
                 },
             }
@@ -256,10 +265,9 @@ def export(
         "properties": {
             "origin": {"lat_deg": origin[0], "lon_deg": origin[1], "alt_m": origin[2]},
             "every": int(every),
-            "source": os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None,
+            "source": source,
         },
     }
     path = out / "mission.geojson"
     atomic_write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
-    written.append(path)
-    return written
+    return path

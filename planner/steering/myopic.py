@@ -3,7 +3,7 @@
 Each UAV heads along its own gradient of its team's ``log J_C`` (eq. 6 normalises every
 UAV's gradient to the step length ``v T``, so only its direction matters), turned at most
 ``turn_rate * T`` from its current heading, and kept out of its team's hard radius by the
-turn-compliant rule of :mod:`planner.kinematics`. Inter-team collision terms use the other
+turn-compliant rule of :mod:`planner.steering.kinematics`. Inter-team collision terms use the other
 teams' current positions (centralised planning).
 """
 
@@ -21,8 +21,8 @@ from models._checks import as_float
 from models.noise import NOISE_SIZE
 from models.objective import SINGULAR_RATIO, log_det_sx, log_objective_sx
 
-from ._structure import Layout, check_plan_inputs, layout_of
-from ._kernel import BufferedFunction
+from ..scenario.layout import Layout, check_plan_inputs, layout_of
+from .._kernel import BufferedFunction
 from .kinematics import keep_out_step, turn_radius
 
 log = logging.getLogger(__name__)
@@ -86,7 +86,7 @@ def build_steering_step(team_sensors: tuple[tuple[str, ...], ...], n_threats: in
     """The whole unconstrained planning step of every UAV in one compiled function.
 
     Evaluates :func:`build_steering` and, from its gradient, each UAV's turn-limited heading,
-    the waypoint it leads to, and whether the keep-out rule of :mod:`planner.kinematics`
+    the waypoint it leads to, and whether the keep-out rule of :mod:`planner.steering.kinematics`
     leaves that heading alone (``clear``). Where every UAV is clear and every team's
     information regular, this is the planning step: one call, no numpy work.
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .results_io import result_summary
+from ..results import result_summary
 
 # The A_1sigma target of the comparison, m^2 (about a 2.5 cm x 1.3 cm 1-sigma ellipse at the
 # paper's noise levels; reached after roughly 1100-1300 s in the paper scenarios).

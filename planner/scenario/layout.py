@@ -8,6 +8,8 @@ import numpy as np
 
 from models._checks import as_fim, as_points, as_sensors
 
+from .model import Scenario
+
 
 @dataclass(frozen=True, eq=False)
 class Layout:
@@ -36,8 +38,6 @@ class Layout:
 
 def layout_of(scenario) -> Layout:
     """The :class:`Layout` of ``scenario``."""
-    from .scenario import Scenario
-
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a planner.Scenario (see load_scenario), got {type(scenario).__name__} {scenario!r}")
     return Layout(

@@ -2,13 +2,13 @@
 
 Events are frozen, validated dataclasses. A :class:`~planner.scenario.Scenario` holds them in
 its ``events`` field (``[[events]]`` tables in a scenario file, ``docs/scenario-format.md``);
-:func:`~planner.simulation.simulate` injects them into the closed loop. ``docs/failure-modes.md``
+:func:`~planner.closed_loop.simulate` injects them into the closed loop. ``docs/failure-modes.md``
 says what the loop does with each.
 
 Conventions
 -----------
 * ``step`` (and ``start``, ``stop``) count measurement indices ``k = 0..steps`` of the run,
-  the first axis of the :class:`~planner.simulation.SimulationResult` arrays.
+  the first axis of the :class:`~planner.results.SimulationResult` arrays.
 * A step range is half open, as in Python: ``start <= k < stop``; ``stop = None`` means to
   the end of the run.
 * ``uav`` is the UAV's index over the whole scenario (teams in order, UAVs in team order),

@@ -1,0 +1,168 @@
+"""The subcommands: run, demo, compare, montecarlo, export, validate (each ``cmd_*(args) -> exit code``)."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+
+from .common import (
+    PROG,
+    UsageError,
+    _default_out,
+    _fmt,
+    _load_scenario,
+    _one_line,
+    _print,
+    _progress,
+    _report_result,
+    _save,
+    _simulate,
+    _team_names,
+    _write_run_outputs,
+    demo_scenario_path,
+    log,
+)
+
+
+def cmd_run(args) -> int:
+    scenario = _load_scenario(args.scenario)
+    out = Path(args.out) if args.out else _default_out(args.scenario)
+    result = _simulate(scenario, args, args.mode, f"{Path(args.scenario).stem} ({args.mode})")
+    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
+    _print(args, *_report_result(result, f"{Path(args.scenario).name}, {args.mode}, seed {args.seed}"))
+    _print(args, f"wrote {out}/: " + ", ".join(p.name for p in written))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    path = demo_scenario_path()
+    scenario = _load_scenario(str(path))
+    out = Path(args.out)
+    result = _simulate(scenario, args, "myopic", "demo (paper Fig. 1a)")
+    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
+    _print(args, *_report_result(result, "paper Fig. 1a (two SC teams), myopic, seed 0"))
+    _print(args, f"wrote {out}/: " + ", ".join(p.name for p in written))
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from ..results import result_summary
+    from ..studies.comparison import compare_results, format_table
+
+    scenario = _load_scenario(args.scenario)
+    out = Path(args.out) if args.out else _default_out(args.scenario, "-compare")
+    results = {}
+    for mode in ("myopic", "horizon"):
+        results[mode] = _simulate(scenario, args, mode, f"{Path(args.scenario).stem} ({mode})")
+        results[mode].save(out / mode)
+    from .. import plotting
+
+    figure = _save(plotting.plot_comparison(results), out / "comparison.png")
+    rows = compare_results(results, args.target_area)
+    summaries = {mode: result_summary(r) for mode, r in results.items()}
+    print(f"{Path(args.scenario).name}: {args.steps} steps, seed {args.seed}, horizon H = {args.horizon}")
+    table = format_table(rows, _team_names(scenario), args.target_area)
+    width = len(table.splitlines()[0]) - 24
+    print(table)
+    print(f"{'fallback steps':{width}}" + "".join(f"{s['fallback_steps']:>12}" for s in summaries.values()))
+    print(f"{'wall time [s]':{width}}" + "".join(f"{_fmt(r.metadata.get('wall_time'), digits=3):>12}" for r in results.values()))
+    _print(args, f"wrote {figure}, {out / 'myopic'}/result.*, {out / 'horizon'}/result.*")
+    return 0
+
+
+def cmd_montecarlo(args) -> int:
+    from ..studies.montecarlo import montecarlo
+
+    scenario = _load_scenario(args.scenario)
+    out = Path(args.out) if args.out else _default_out(args.scenario, f"-montecarlo-{args.mode}")
+    kwargs = dict(
+        runs=args.runs,
+        mode=args.mode,
+        steps=args.steps,
+        seed=args.seed,
+        out_dir=out,
+        horizon=args.horizon,
+        gradient=args.gradient,
+        target_area=args.target_area,
+        keep_runs=False,
+    )
+    with contextlib.ExitStack() as stack:
+        if args.scheduler:
+            try:
+                from dask.distributed import Client
+            except ImportError:
+                raise UsageError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from None
+            if args.workers is not None:
+                log.warning("--workers is ignored with --scheduler: the cluster decides")
+            try:
+                client = Client(args.scheduler, timeout=args.connect_timeout)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise RuntimeError(f"cannot connect to the Dask scheduler at {args.scheduler}: {_one_line(exc)}") from exc
+            stack.enter_context(client)
+            kwargs["executor"] = client.get_executor()
+        else:
+            kwargs["workers"] = args.workers
+        description = f"{Path(args.scenario).stem} ({args.mode}, {args.steps} steps)"
+        callback = stack.enter_context(_progress(args.runs, description, args.quiet, unit="run"))
+        summary = montecarlo(scenario, progress=callback, **kwargs)
+    backend = f"Dask at {args.scheduler}" if args.scheduler else summary.backend
+    resumed = f", {summary.resumed} resumed from {out}" if summary.resumed else ""
+    lines = [
+        f"{summary.n_runs} runs of {Path(args.scenario).name} ({args.mode}, {args.steps} steps, seed {args.seed}) "
+        f"on {backend}: {summary.wall_time:.3g} s{resumed}"
+    ]
+    final = summary.to_dict()["final"]
+    for i, name in enumerate(_team_names(scenario)):
+        team = final[f"team{i}"]
+        e, a = team["final_rmse_m"], team["final_area_1sigma_m2"]
+        lines.append(
+            f"  {name}: final error median {_fmt(e['median'], 'm')} (5-95 %: {_fmt(e['p5'])}-{_fmt(e['p95'])}), "
+            f"A_1sigma median {_fmt(a['median'], 'm^2')}; {team['runs_reaching_target']}/{summary.n_runs} runs "
+            f"reached A_1sigma <= {_fmt(args.target_area, 'm^2')}"
+        )
+    lines.append(f"wrote {out}/: runs/, runs.csv, summary.json, montecarlo.png")
+    _print(args, *lines)
+    return 0
+
+
+def cmd_export(args) -> int:
+    from ..results.export import export, parse_origin
+
+    try:
+        origin = parse_origin(args.origin)
+    except ValueError as exc:
+        raise UsageError(f"--origin: {exc}") from None
+    result_dir = Path(args.result_dir)
+    for name in ("result.npz", "result.json"):
+        if not (result_dir / name).is_file():
+            raise UsageError(f"{result_dir}: not a result directory (no {name}); write one with 'uavplan run'")
+    try:
+        written = export(result_dir, origin, fmt=args.format, out_dir=args.out, every=args.every, altitude=args.altitude)
+    except (ValueError, TypeError) as exc:
+        # A result.json whose scenario no longer validates, or a corrupt file: bad input.
+        raise UsageError(_one_line(str(exc))) from exc
+    _print(args, f"wrote {len(written)} file(s): " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def cmd_validate(args) -> int:
+    bad = 0
+    for path in args.scenario:
+        try:
+            scenario = _load_scenario(path)
+        except UsageError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            bad += 1
+            continue
+        teams = "; ".join(
+            f"{name}: {t.n_uavs} UAVs, {'dynamic' if t.is_dynamic else ','.join(t.sensors)}"
+            for name, t in zip(_team_names(scenario), scenario.teams)
+        )
+        label = f" ({scenario.name})" if scenario.name else ""
+        print(
+            f"ok: {path}{label}: {scenario.n_teams} team(s) [{teams}], {len(scenario.threats)} threat(s), "
+            f"{scenario.speed:g} m/s, dt {scenario.dt:g} s, {scenario.turn_rate_deg:g} deg/s, {scenario.information} information"
+        )
+    return 2 if bad else 0
+

@@ -1,0 +1,207 @@
+"""What the commands share: exit-2 errors, argument types, scenario loading, progress, reports, outputs."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import math
+import sys
+from pathlib import Path
+
+__all__ = ["PROG", "DEMO_STEPS", "UsageError", "demo_scenario_path"]
+
+
+PROG = "uavplan"
+DEMO_SCENARIO = "fig1a_sc_sc.toml"
+DEMO_STEPS = 2000
+"""Steps of ``uavplan demo``: the paper's Fig. 1a mission (2000 s at T = 1 s), a few seconds."""
+RUN_STEPS = 2000
+COMPARE_STEPS = 500
+MONTECARLO_STEPS = 500
+MONTECARLO_RUNS = 16
+
+log = logging.getLogger("uavplan")
+
+
+class UsageError(Exception):
+    """Bad usage or a bad input file: exit code 2 with one message line."""
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers
+
+
+def _number_parser(convert, expected: str, accept):
+    """An argparse type: ``convert(text)``, refused unless ``accept(value)``, saying what was expected."""
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not accept(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_int = _number_parser(int, "a whole number >= 1", lambda v: v >= 1)
+_nonnegative_int = _number_parser(int, "a whole number >= 0", lambda v: v >= 0)
+_positive_float = _number_parser(float, "a finite number > 0", lambda v: math.isfinite(v) and v > 0)
+_finite_float = _number_parser(float, "a finite number", math.isfinite)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _load_scenario(path: str):
+    """Load a scenario file; every problem with it becomes a :class:`UsageError`."""
+    from ..scenario import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(path)
+    except ScenarioError as exc:
+        raise UsageError(_one_line(str(exc))) from exc
+    except IsADirectoryError:
+        raise UsageError(f"{path}: is a directory, expected a scenario file (.toml)") from None
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such scenario file") from None
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read the scenario file: {exc.strerror or exc}") from None
+    except (ValueError, TypeError) as exc:
+        raise UsageError(_one_line(f"{path}: {exc}")) from exc
+
+
+def demo_scenario_path() -> Path:
+    """The Fig. 1a scenario: ``examples/scenarios`` of a source checkout, else the packaged copy."""
+    here = Path(__file__).resolve().parent.parent
+    checkout = here.parent / "examples" / "scenarios" / DEMO_SCENARIO
+    if checkout.is_file():
+        return checkout
+    return here / "data" / DEMO_SCENARIO
+
+
+def _default_out(scenario_path: str, suffix: str = "") -> Path:
+    return Path("out") / (Path(scenario_path).stem + suffix)
+
+
+@contextlib.contextmanager
+def _progress(total: int, description: str, quiet: bool, unit: str = "step"):
+    """A tqdm bar on stderr (off with ``--quiet`` or when stderr is not a terminal); yields a callback."""
+    disable = quiet or not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+    if disable:
+        yield None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=description, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
+
+    def callback(done: int, _total: int) -> None:
+        bar.update(done - bar.n)
+
+    try:
+        yield callback
+    finally:
+        bar.close()
+
+
+def _step_callback(callback):
+    # simulate() reports progress(k, steps) after index k of 0..steps.
+    return None if callback is None else (lambda k, steps: callback(k + 1, steps + 1))
+
+
+def _fmt(value, unit: str = "", digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-" if value is None else str(value)
+    text = f"{value:.{digits}g}"
+    return f"{text} {unit}".rstrip()
+
+
+def _print(args, *lines: str) -> None:
+    if not getattr(args, "quiet", False):
+        for line in lines:
+            print(line)
+
+
+def _team_names(scenario) -> list[str]:
+    return [t.name or f"team {i}" for i, t in enumerate(scenario.teams)]
+
+
+def _figure_of(drawn):
+    """The Figure behind whatever a plotting function returned."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    if isinstance(drawn, Figure):
+        return drawn
+    if isinstance(drawn, (tuple, list)) and drawn and isinstance(drawn[0], Figure):
+        return drawn[0]
+    if isinstance(drawn, np.ndarray):
+        return drawn.ravel()[0].figure
+    if isinstance(drawn, (tuple, list)):
+        return _figure_of(drawn[0])
+    return drawn.figure
+
+
+def _save(drawn, path: Path) -> Path:
+    from ..plotting import save_figure
+
+    return save_figure(_figure_of(drawn), path)
+
+
+def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list[Path]:
+    from .. import plotting
+    from .._atomic import atomic_path
+
+    result.save(out)
+    written = [out / "result.npz", out / "result.json"]
+    written.append(_save(plotting.plot_trajectories(result), out / "trajectories.png"))
+    written.append(_save(plotting.plot_metrics(result), out / "metrics.png"))
+    if result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams):
+        written.append(_save(plotting.plot_allocation(result), out / "allocation.png"))
+    if animate:
+        gif = out / "trajectories.gif"
+        with atomic_path(gif) as tmp:
+            plotting.animate_trajectories(result, tmp, frames=frames)
+        written.append(gif)
+    return written
+
+
+def _report_result(result, label: str) -> list[str]:
+    from ..results import result_summary
+
+    s = result_summary(result)
+    names = _team_names(result.scenario) if result.scenario is not None else [f"team {i}" for i in range(len(s["final_rmse_m"]))]
+    lines = [f"{label}: {s['steps']} steps in {_fmt(result.metadata.get('wall_time'), 's', 3)}"]
+    for i, name in enumerate(names):
+        lines.append(
+            f"  {name}: final error {_fmt(s['final_rmse_m'][i], 'm')}, "
+            f"A_1sigma {_fmt(s['final_area_1sigma_m2'][i], 'm^2')}, "
+            f"CRLB trace {_fmt(s['final_crlb_trace_m2'][i], 'm^2')}"
+        )
+    if s["min_distance_to_threats_m"]:
+        lines.append(f"  closest approach to a threat: {_fmt(min(d for d in s['min_distance_to_threats_m'] if d is not None), 'm')}")
+    if s["min_distance_between_uavs_m"] is not None:
+        lines.append(f"  closest approach between UAVs: {_fmt(s['min_distance_between_uavs_m'], 'm')}")
+    if result.metadata.get("mode") == "horizon":
+        lines.append(f"  horizon steps that fell back to the myopic step: {s['fallback_steps']}")
+    return lines
+
+
+def _simulate(scenario, args, mode: str, description: str):
+    from ..closed_loop import simulate
+
+    with _progress(args.steps + 1, description, args.quiet) as callback:
+        return simulate(
+            scenario,
+            steps=args.steps,
+            mode=mode,
+            seed=args.seed,
+            gradient=args.gradient,
+            horizon=args.horizon,
+            progress=_step_callback(callback),
+        )
+

@@ -1,0 +1,230 @@
+"""The argument parser of ``uavplan``: every subcommand, its options and its examples."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..studies.comparison import DEFAULT_TARGET_AREA
+from .commands import cmd_compare, cmd_demo, cmd_export, cmd_montecarlo, cmd_run, cmd_validate
+from .common import (
+    COMPARE_STEPS,
+    DEMO_STEPS,
+    MONTECARLO_RUNS,
+    MONTECARLO_STEPS,
+    PROG,
+    RUN_STEPS,
+    _finite_float,
+    _nonnegative_int,
+    _positive_float,
+    _positive_int,
+)
+
+
+_EPILOG = f"""\
+examples:
+  {PROG} demo                                     the paper's Fig. 1a into out/
+  {PROG} validate examples/scenarios/fig2_dynamic.toml
+  {PROG} run examples/scenarios/fig1a_sc_sc.toml --steps 1000 --out out/fig1a --animate
+  {PROG} compare examples/scenarios/fig1d_tdoa_aoa.toml --steps 300
+  {PROG} montecarlo examples/scenarios/fig1a_sc_sc.toml --runs 64 --steps 500 --out out/mc
+  {PROG} export out/fig1a --origin 47.3977,8.5456,408 --format qgc-wpl
+
+exit codes: 0 success, 2 bad usage or bad scenario file, 1 any other error.
+'{PROG} COMMAND --help' shows the options and examples of each command.
+"""
+
+_RUN_EPILOG = f"""\
+writes into DIR: result.npz (every array of the result) and result.json (scenario,
+parameters, versions, seed, summary figures), trajectories.png, metrics.png,
+allocation.png (when a team allocates its sensors dynamically), trajectories.gif (--animate).
+
+examples:
+  {PROG} run examples/scenarios/fig1a_sc_sc.toml
+  {PROG} run examples/scenarios/fig2_dynamic.toml --mode horizon --horizon 10 --steps 300 --out out/fig2h
+  {PROG} run examples/scenarios/fig1e_mixed.toml --seed 7 --animate --frames 80 --quiet
+"""
+
+_COMPARE_EPILOG = f"""\
+runs the myopic and the horizon planner with the same seed, prints a table, writes
+comparison.png and both results (DIR/myopic/, DIR/horizon/).
+
+examples:
+  {PROG} compare examples/scenarios/fig1a_sc_sc.toml
+  {PROG} compare examples/scenarios/fig1d_tdoa_aoa.toml --steps 200 --horizon 10 --out out/cmp
+"""
+
+_MONTECARLO_EPILOG = f"""\
+run i uses child i of numpy.random.SeedSequence(SEED): the numbers do not depend on the
+workers or the backend. Every finished run is saved at once in DIR/runs/; running the same
+command again resumes an interrupted campaign (and refuses a directory holding a different
+one). Writes DIR/runs.csv (one row per run), DIR/summary.json (mean, median, 5th and 95th
+percentile of the error and of A_1sigma over time, per team) and DIR/montecarlo.png.
+
+examples:
+  {PROG} montecarlo examples/scenarios/fig1a_sc_sc.toml --runs 32 --workers 4 --out out/mc
+  {PROG} montecarlo examples/scenarios/fig2_dynamic.toml --runs 200 --scheduler tcp://10.0.0.5:8786
+  {PROG} montecarlo examples/scenarios/fig1a_sc_sc.toml --runs 8 --mode horizon --steps 200 --horizon 10
+"""
+
+_EXPORT_EPILOG = f"""\
+converts the local east-north paths to WGS 84 with pymap3d, ORIGIN being the geodetic
+position of the local frame's origin (ALT ellipsoidal, m, default 0).
+  qgc-wpl: one QGroundControl 'QGC WPL 110' mission per UAV (uav_00.waypoints, ...):
+           item 0 = home (the origin), then NAV_WAYPOINT items at --altitude above home.
+  geojson: mission.geojson, a FeatureCollection with a LineString per UAV and points for
+           the emitters, the final estimates and the threats.
+
+examples:
+  {PROG} export out/fig1a --origin 47.3977,8.5456,408
+  {PROG} export out/fig1a --origin 47.3977,8.5456 --format geojson --every 5 --out out/maps
+"""
+
+_DEMO_EPILOG = f"""\
+runs the paper's Fig. 1a scenario (two teams of three scan-based UAVs, three threats) with
+the myopic planner for {DEMO_STEPS} steps and writes result.npz, result.json,
+trajectories.png and metrics.png into DIR ('make demo' runs '{PROG} demo --out out').
+
+examples:
+  {PROG} demo
+  {PROG} demo --out /tmp/demo --animate
+"""
+
+_VALIDATE_EPILOG = f"""\
+prints 'ok' and a short summary for each valid file; otherwise one line per bad file
+naming the file, the line, the key, what is expected and what was given (exit code 2).
+
+examples:
+  {PROG} validate examples/scenarios/*.toml
+"""
+
+
+def _common(parser: argparse.ArgumentParser, *, quiet: bool = True) -> None:
+    group = parser.add_argument_group("output")
+    if quiet:
+        group.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no report on stdout")
+    group.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log progress details (and tracebacks of errors)")
+    group.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="debug logging and tracebacks of errors")
+
+
+def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bool = True) -> None:
+    if mode:
+        parser.add_argument("--mode", choices=("myopic", "horizon"), default="myopic", help="planner (default: myopic)")
+    parser.add_argument("--steps", type=_nonnegative_int, default=steps, metavar="N", help=f"planning steps (default: {steps})")
+    parser.add_argument("--seed", type=_nonnegative_int, default=0, metavar="S", help="seed of the measurement noise (default: 0)")
+    parser.add_argument("--horizon", type=_positive_int, default=20, metavar="H", help="horizon length of the horizon planner (default: 20)")
+    parser.add_argument(
+        "--gradient",
+        choices=("exact", "finite-difference"),
+        default="exact",
+        help="steering gradient of the myopic planner and the horizon fallback (default: exact)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``uavplan`` (for documentation tools and tests)."""
+    from importlib import metadata
+
+    try:
+        version = metadata.version("uavplan")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    formatter = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Centralized path planning of UAV teams that geolocate radio emitters with AOA, TDOA and "
+        "scan-based sensors: closed-loop runs, planner comparisons, Monte Carlo campaigns, mission export.",
+        epilog=_EPILOG,
+        formatter_class=formatter,
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version}")
+    parser.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log progress details")
+    parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="debug logging and tracebacks")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
+    sub.required = True
+    _add_run(sub, formatter)
+    _add_compare(sub, formatter)
+    _add_montecarlo(sub, formatter)
+    _add_export(sub, formatter)
+    _add_demo(sub, formatter)
+    _add_validate(sub, formatter)
+    return parser
+
+
+def _add_run(sub, formatter) -> None:
+    p = sub.add_parser("run", help="run one closed-loop simulation and write its result and figures",
+                       description="Run the closed loop (measure, estimate, plan, move, allocate) on a scenario file.",
+                       epilog=_RUN_EPILOG, formatter_class=formatter)
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (docs/scenario-format.md)")
+    _simulation_options(p, RUN_STEPS)
+    p.add_argument("--out", metavar="DIR", help="output directory (default: out/<scenario name>)")
+    p.add_argument("--animate", action="store_true", help="also write trajectories.gif")
+    p.add_argument("--frames", type=_positive_int, default=60, metavar="N", help="frames of the animation (default: 60)")
+    _common(p)
+    p.set_defaults(handler=cmd_run)
+
+
+def _add_compare(sub, formatter) -> None:
+    p = sub.add_parser("compare", help="myopic against horizon planner on the same seed",
+                       description="Run the myopic and the receding-horizon planner on one scenario with the same seed.",
+                       epilog=_COMPARE_EPILOG, formatter_class=formatter)
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    _simulation_options(p, COMPARE_STEPS, mode=False)
+    p.add_argument("--target-area", type=_positive_float, default=DEFAULT_TARGET_AREA, metavar="M2",
+                   help=f"A_1sigma level (m^2) whose first crossing the table reports (default: {DEFAULT_TARGET_AREA:g})")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: out/<scenario name>-compare)")
+    _common(p)
+    p.set_defaults(handler=cmd_compare)
+
+
+def _add_montecarlo(sub, formatter) -> None:
+    p = sub.add_parser("montecarlo", help="many seeded runs on local processes or a Dask cluster",
+                       description="A Monte Carlo campaign of seeded closed-loop runs, resumable.",
+                       epilog=_MONTECARLO_EPILOG, formatter_class=formatter)
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    p.add_argument("--runs", type=_positive_int, default=MONTECARLO_RUNS, metavar="R", help=f"number of runs (default: {MONTECARLO_RUNS})")
+    _simulation_options(p, MONTECARLO_STEPS)
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="W",
+                   help="local worker processes (default: one per CPU; 1 runs in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster of this scheduler (e.g. tcp://host:8786)")
+    p.add_argument("--connect-timeout", type=_positive_float, default=10.0, metavar="SECONDS",
+                   help="time allowed to reach the Dask scheduler (default: 10)")
+    p.add_argument("--target-area", type=_positive_float, default=10.0, metavar="M2",
+                   help="A_1sigma level (m^2) whose first crossing runs.csv reports (default: 10)")
+    p.add_argument("--out", metavar="DIR", help="campaign directory (default: out/<scenario name>-montecarlo-<mode>)")
+    _common(p)
+    p.set_defaults(handler=cmd_montecarlo)
+
+
+def _add_export(sub, formatter) -> None:
+    p = sub.add_parser("export", help="waypoints as QGroundControl missions or GeoJSON",
+                       description="Export the paths of a saved result as geodetic waypoints.",
+                       epilog=_EXPORT_EPILOG, formatter_class=formatter)
+    p.add_argument("result_dir", metavar="RESULT_DIR", help="directory written by 'uavplan run' (result.npz, result.json)")
+    p.add_argument("--origin", required=True, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame (deg, deg, m)")
+    p.add_argument("--format", choices=("qgc-wpl", "geojson"), default="qgc-wpl", help="output format (default: qgc-wpl)")
+    p.add_argument("--every", type=_positive_int, default=10, metavar="N",
+                   help="keep every N-th step as a waypoint, and the last (default: 10)")
+    p.add_argument("--altitude", type=_finite_float, default=100.0, metavar="M", help="flight altitude above home, m (default: 100)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: RESULT_DIR)")
+    _common(p)
+    p.set_defaults(handler=cmd_export)
+
+
+def _add_demo(sub, formatter) -> None:
+    p = sub.add_parser("demo", help="the paper's Fig. 1a scenario with defaults everywhere",
+                       description="Run the paper's Fig. 1a scenario and write its figures.",
+                       epilog=_DEMO_EPILOG, formatter_class=formatter)
+    p.add_argument("--out", metavar="DIR", default="out", help="output directory (default: out)")
+    p.add_argument("--steps", type=_nonnegative_int, default=DEMO_STEPS, metavar="N", help=f"planning steps (default: {DEMO_STEPS})")
+    p.add_argument("--animate", action="store_true", help="also write trajectories.gif")
+    p.add_argument("--frames", type=_positive_int, default=60, metavar="N", help="frames of the animation (default: 60)")
+    _common(p)
+    p.set_defaults(handler=cmd_demo, seed=0, horizon=20, gradient="exact")
+
+
+def _add_validate(sub, formatter) -> None:
+    p = sub.add_parser("validate", help="check scenario files and say what is wrong",
+                       description="Check scenario files.", epilog=_VALIDATE_EPILOG, formatter_class=formatter)
+    p.add_argument("scenario", metavar="SCENARIO.toml", nargs="+", help="scenario file(s)")
+    _common(p, quiet=False)
+    p.set_defaults(handler=cmd_validate)

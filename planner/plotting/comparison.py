@@ -1,0 +1,84 @@
+"""Several runs of one scenario side by side: their maps and their error-ellipse areas."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from .geometry import auto_ellipse_scale, cumulative_fim, error_ellipse
+from .maps import plot_trajectories
+from .style import MODE_LINESTYLES, _dt, _indices, _positive, _scenario_of, _team_indices, _team_label, team_color
+
+
+def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None, steps=None) -> Figure:
+    """Trajectories of several runs side by side and their A_1sigma on one axes.
+
+    Parameters
+    ----------
+    results : dict of str to SimulationResult
+        One run per key (e.g. ``{"myopic": r1, "horizon": r2}``), same scenario.
+    scenario : Scenario, optional
+        Default each result's own.
+    teams : sequence of int, optional
+    steps : None, int or slice
+        As in :func:`plot_trajectories`.
+
+    Returns
+    -------
+    Figure
+        Top row: one map per run; bottom: ``A_1sigma`` over time, colour per team, line style
+        per run.
+    """
+    if not isinstance(results, Mapping) or not results:
+        raise ValueError("results must be a non-empty dict of name -> SimulationResult")
+    names = list(results)
+    n = len(names)
+    fig = plt.figure(figsize=(4.6 * n + 2.4, 9.0), layout="constrained")
+    grid = fig.add_gridspec(2, n, height_ratios=(1.5, 1.0))
+    map_axes = [fig.add_subplot(grid[0, c]) for c in range(n)]
+    area_ax = fig.add_subplot(grid[1, :])
+    # One ellipse magnification for all panels, so their sizes compare.
+    scale = None
+    first = results[names[0]]
+    sc0 = _scenario_of(first, scenario)
+    team_ids = _team_indices(first, teams)
+    biggest = 0.0
+    for name in names:
+        r = results[name]
+        k_last = int(_indices(r, steps)[-1])
+        for i in team_ids:
+            try:
+                biggest = max(biggest, error_ellipse(cumulative_fim(r, i, k_last, scenario=scenario))[0])
+            except ValueError:
+                pass
+    if biggest > 0:
+        scale = auto_ellipse_scale(biggest, min(sc0.teams[i].hard_radius for i in team_ids) / 3.0)
+    for c, name in enumerate(names):
+        r = results[name]
+        plot_trajectories(
+            r, map_axes[c], scenario=scenario, steps=steps, teams=teams, ellipse_scale=scale, legend=(c == n - 1)
+        )
+        map_axes[c].set_title(name)
+    for c, name in enumerate(names):
+        r = results[name]
+        t = np.arange(r.positions.shape[0]) * _dt(r)
+        sc = r.scenario if scenario is None else scenario
+        for i in team_ids:
+            area_ax.plot(
+                t,
+                _positive(r.area_1sigma[:, i]),
+                color=team_color(i),
+                linestyle=MODE_LINESTYLES[c % len(MODE_LINESTYLES)],
+                label=f"{name}, {_team_label(sc, i)}",
+            )
+    area_ax.set_yscale("log")
+    area_ax.set_xlabel("time (s)")
+    area_ax.set_ylabel(r"$A_{1\sigma}$ (m$^2$)")
+    area_ax.set_title(r"error-ellipse area $\pi/\sqrt{\det \Phi}$ (cumulative FIM at the truth)", fontsize="medium")
+    area_ax.grid(True, alpha=0.3)
+    area_ax.legend(fontsize="small", loc="upper right", ncol=max(1, n))
+    return fig
+

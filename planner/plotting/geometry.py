@@ -1,0 +1,177 @@
+"""What the figures measure in a result: cumulative information, error ellipses, angular gaps, closest approaches."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from models import build_fim
+
+from .style import _index, _scenario_of, _team_indices
+
+
+def cumulative_fim(result, team: int, k: int = -1, *, scenario=None) -> np.ndarray:
+    """Fisher information a team gathered over indices ``0..k``, at the TRUE emitter.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    team : int
+        Team index (0-based).
+    k : int
+        Last time index included (negative counts from the end).
+    scenario : Scenario, optional
+        Default ``result.scenario`` (for the noise model).
+
+    Returns
+    -------
+    (2, 2) ndarray, 1/m^2
+        ``sum_{j <= k} Phi_H(positions[j], sensors[j])`` (paper eq. 9 summed over steps);
+        ``pi / sqrt(det)`` of it is ``result.area_1sigma[k, team]``.
+    """
+    scenario = _scenario_of(result, scenario)
+    (team,) = _team_indices(result, [team])
+    k = _index(result, k)
+    uavs = np.flatnonzero(result.team_of_uav == team)
+    noise = scenario.noise.as_vector()
+    emitter = result.emitters[team]
+    measured = getattr(result, "measured", None)
+    if measured is None or np.size(measured) == 0:
+        measured = np.ones(result.sensors.shape, dtype=bool)
+    # Only the UAVs that reported at a step count (faults: lost UAVs, dropouts).
+    keys = []
+    for j in range(k + 1):
+        who = uavs[np.asarray(measured[j, uavs], dtype=bool)]
+        keys.append((tuple(int(u) for u in who), tuple(str(kd) for kd in result.sensors[j, who])))
+    total = np.zeros((2, 2))
+    # Dynamic teams change kinds; group the steps by combination and evaluate each group with
+    # one mapped call (columns of P are [x_0 y_0 x_1 y_1 ...] for the mapped steps).
+    for who, kinds in sorted(set(keys)):
+        if not who:
+            continue
+        steps = np.array([j for j, key in enumerate(keys) if key == (who, kinds)])
+        P = result.positions[steps][:, list(who)]  # (n, K, 2)
+        P_cat = np.transpose(P, (1, 0, 2)).reshape(len(who), 2 * steps.size)
+        fim = np.array(build_fim(kinds).map(steps.size)(P_cat, emitter, noise))  # (2, 2n)
+        total += fim.reshape(2, steps.size, 2).sum(axis=1)
+    return 0.5 * (total + total.T)
+
+
+def error_ellipse(fim, scale: float = 1.0) -> tuple[float, float, float]:
+    """The 1-sigma error ellipse of the CRLB ``fim^-1``.
+
+    Parameters
+    ----------
+    fim : (2, 2) array, 1/m^2
+        Positive definite Fisher information.
+    scale : float
+        Magnification of both semi-axes.
+
+    Returns
+    -------
+    semi_major, semi_minor : float, m (times ``scale``)
+        ``scale * sqrt`` of the eigenvalues of ``fim^-1``; ``pi a b = pi sqrt(det CRLB) scale^2``.
+    angle : float, rad
+        Direction of the major axis from +x (east), in (-pi/2, pi/2].
+
+    Raises
+    ------
+    ValueError
+        If ``fim`` is not a finite positive definite 2 x 2 matrix.
+    """
+    F = np.array(fim, dtype=float)
+    if F.shape != (2, 2) or not np.all(np.isfinite(F)):
+        raise ValueError(f"fim must be a finite (2, 2) matrix, got shape {F.shape}")
+    if not (isinstance(scale, (int, float, np.floating)) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
+    F = 0.5 * (F + F.T)
+    lam, vec = np.linalg.eigh(F)  # ascending: the smallest information is the major axis
+    if not lam[0] > 0:
+        raise ValueError(f"fim must be positive definite, got eigenvalues {lam.tolist()}")
+    angle = math.atan2(vec[1, 0], vec[0, 0])
+    if angle <= -math.pi / 2:
+        angle += math.pi
+    elif angle > math.pi / 2:
+        angle -= math.pi
+    return scale / math.sqrt(lam[0]), scale / math.sqrt(lam[1]), angle
+
+
+def auto_ellipse_scale(semi_major: float, target: float) -> float:
+    """A round magnification (1, 2 or 5 times a power of ten) that makes ``semi_major`` (m) about ``target`` (m).
+
+    Rounds down, so the magnified semi-axis lies in ``(target / 2.5, target]``; never below 1.
+
+    >>> auto_ellipse_scale(2.06e-3, 1667.0)
+    500000.0
+    """
+    if not (semi_major > 0 and math.isfinite(semi_major)):
+        return 1.0
+    want = target / semi_major
+    if want <= 1.0:
+        return 1.0
+    power = 10.0 ** math.floor(math.log10(want))
+    mantissa = max(m for m in (1.0, 2.0, 5.0) if m * power <= want * (1 + 1e-12))
+    return mantissa * power
+
+
+def angular_separations(result, team: int, k: int = -1) -> np.ndarray:
+    """Angular gaps between a team's UAVs as seen from its TRUE emitter, at index ``k``.
+
+    The UAVs' bearings from the emitter are sorted around the circle; the gaps between
+    neighbours (the last one wrapping round) are returned sorted, in degrees. They sum to 360:
+    three UAVs 120 degrees apart give ``[120, 120, 120]``; an AOA team at 60 degrees
+    ``[60, 60, 240]``; an SC pair on opposite sides with an AOA UAV at 90 degrees ``[90, 90, 180]``.
+
+    Returns
+    -------
+    (K,) ndarray, deg, ascending
+    """
+    (team,) = _team_indices(result, [team])
+    k = _index(result, k)
+    uavs = np.flatnonzero(result.team_of_uav == team)
+    d = result.positions[k, uavs] - result.emitters[team]
+    bearings = np.sort(np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 360.0))
+    if bearings.size < 2:
+        return np.array([360.0])
+    gaps = np.diff(np.append(bearings, bearings[0] + 360.0))
+    return np.sort(gaps)
+
+
+def closest_approach(result, teams: tuple[int, int] | None = None) -> dict:
+    """The closest two UAVs of different teams ever came (at the same time index).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    teams : (int, int), optional
+        The two teams to compare; default every pair of different teams.
+
+    Returns
+    -------
+    dict
+        ``k`` (time index), ``uavs`` (the two UAV indices), ``distance`` (m),
+        ``midpoint`` ((2,) m). ``distance`` is ``inf`` when there is only one team.
+    """
+    team_of = result.team_of_uav
+    if teams is not None:
+        a, b = _team_indices(result, list(teams))
+        if a == b:
+            raise ValueError(f"teams must name two different teams, got {teams!r}")
+        keep = (team_of == a) | (team_of == b)
+    else:
+        keep = np.ones(team_of.shape, dtype=bool)
+    P = result.positions  # (T, U, 2)
+    D = np.linalg.norm(P[:, :, None, :] - P[:, None, :, :], axis=-1)  # (T, U, U)
+    other = (team_of[:, None] != team_of[None, :]) & keep[:, None] & keep[None, :]
+    D = np.where(other[None], D, np.inf)
+    flat = int(np.argmin(D))
+    k, u, v = np.unravel_index(flat, D.shape)
+    dist = float(D[k, u, v])
+    return {
+        "k": int(k),
+        "uavs": (int(min(u, v)), int(max(u, v))),
+        "distance": dist,
+        "midpoint": 0.5 * (P[k, u] + P[k, v]),
+    }
+

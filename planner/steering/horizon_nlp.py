@@ -1,0 +1,314 @@
+"""The receding-horizon NLP: its construction, once per structure, and its variable layout.
+
+Decision variables are the headings of every UAV at ``H`` planning nodes; the turn between
+nodes is bounded by ``m * turn_rate * T`` for a node of ``m`` steps, and positions follow
+the constant-rate arc of ``m`` chords of length ``v T``, so constant speed and the turn
+limit hold by construction (with ``m = 1``: ``p_k = p_{k-1} + v T [cos psi_k, sin psi_k]``).
+By default the first 40 % of the nodes are single steps and the rest blocks of 4 and 8
+steps (move blocking, :func:`default_blocks`): 20 nodes look 80 s ahead.
+
+The objective is, for each team,
+
+``log det(fim_prior + sum_k m_k Phi_H(p_k) + M Phi_H(p_H))
+  + w / span * sum_k m_k [ -log sum_j r_jk^beta + soft factors_k ]``
+
+built from the same CasADi expressions as :mod:`models` (see
+:mod:`planner.steering.horizon` for what the terms stand for). Hard constraints: every node
+outside the team's hard radius (plus the keep-out margin) of its current estimate, every
+constrained pair of UAVs at least ``min_separation`` apart at every node, and optionally
+every threat a hard keep-out circle of radius kappa.
+
+The NLP is multiple-shooting with the information matrices lifted into variables, which
+keeps the Hessian block-sparse. It is built once per structure (team sizes, sensor pattern,
+blocks, threat count, constrained UAVs and pairs); positions, headings, estimates, prior
+information and every tuning number are parameters. The functions after :func:`_build`
+convert between the NLP's flat vectors and per-node arrays.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from models.fim import hybrid_fim_sx
+from models.noise import NOISE_SIZE
+from models.objective import range_force_sx, soft_factors_sx
+
+log = logging.getLogger(__name__)
+
+DEFAULT_IPOPT = {
+    "tol": 1e-4,
+    "acceptable_tol": 1e-3,
+    "max_iter": 200,
+    "print_level": 0,
+    "sb": "yes",
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+    "mu_init": 1e-3,
+    "constr_viol_tol": 1e-6,
+    # A plan is due every T = 1 s: a solve that runs long falls back to the myopic step.
+    "max_wall_time": 0.5,
+}
+
+
+KM = 1000.0  # the NLP works in kilometres; the models take metres
+
+
+@dataclass(frozen=True)
+class _Problem:
+    solver: ca.Function
+    objective: ca.Function  # (x, p) -> objective to maximise
+    constraints: ca.Function  # (x, p) -> g
+    evaluate: ca.Function  # (x, p) -> (objective, g)
+    information: ca.Function  # (x, p) -> lifted information entries consistent with the trajectory
+    n_x: int
+    n_g: int
+    n_uavs: int
+    horizon: int
+    n_teams: int
+    lbg: np.ndarray
+    ubg: np.ndarray
+    build_time: float
+
+    @property
+    def per_step_x(self) -> int:
+        return 3 * self.n_uavs
+
+    @property
+    def per_step_g(self) -> int:
+        return (self.n_g - 3 * self.n_teams) // self.horizon
+
+
+@lru_cache(maxsize=64)
+def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: bool, ipopt_items: tuple, keep_uavs=None, sep_pairs=None) -> _Problem:
+    """Multiple-shooting NLP with the information matrices lifted into variables.
+
+    Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
+    then the normalised information entries ``(a, b, c)`` of each team. Lifting the
+    information keeps the Hessian of the Lagrangian block-sparse (each step's FIM depends on
+    that step's positions only), which makes each IPOPT iteration cheap.
+    """
+    t0 = time.perf_counter()
+    sizes = [len(s) for s in team_sensors]
+    U, N, Hn = sum(sizes), len(sizes), len(blocks)
+    keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
+    sep_pairs = _all_pairs(U) if sep_pairs is None else tuple(sep_pairs)
+    p0 = ca.SX.sym("uav_positions_km", U, 2)
+    psi0 = ca.SX.sym("uav_headings", U)
+    S_m = ca.SX.sym("emitter_estimates", N, 2)  # metres: the FIM differentiates with respect to it
+    S = S_m / KM
+    priors = ca.SX.sym("fim_priors", 2, 2 * N)
+    scales = ca.SX.sym("fim_scales", N)
+    weights = ca.SX.sym("shaping_weights", N)
+    tail = ca.SX.sym("terminal_steps")
+    noise = ca.SX.sym("noise", NOISE_SIZE)
+    betas = ca.SX.sym("betas", N)
+    centers = ca.SX.sym("threat_centers_km", n_threats, 2)
+    kappas = ca.SX.sym("threat_kappas_km", n_threats)
+    rho = ca.SX.sym("clearance_km")
+    radii = ca.SX.sym("hard_radii_km", N)
+    min_sep = ca.SX.sym("min_separation_km")
+    step = ca.SX.sym("step_length_km")
+    max_turn = ca.SX.sym("max_turn")
+    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn]
+
+    psi = [ca.SX.sym(f"psi_{k}", U) for k in range(Hn)]
+    X = [ca.SX.sym(f"x_{k}", U) for k in range(Hn)]
+    Y = [ca.SX.sym(f"y_{k}", U) for k in range(Hn)]
+    lifted = [ca.SX.sym(f"info_{i}", 3) for i in range(N)]
+
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    rows = [list(range(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:])]
+    team_of = np.repeat(np.arange(N), sizes)
+    objective = ca.SX(0)
+    info_sum = [priors[:, 2 * i : 2 * i + 2] for i in range(N)]
+    g, lbg, ubg = [], [], []
+
+    def add(expr, lo, hi):
+        g.append(expr)
+        lbg.extend([lo] * expr.numel())
+        ubg.extend([hi] * expr.numel())
+
+    for k in range(Hn):
+        Pk = ca.horzcat(X[k], Y[k])
+        prev_psi = psi0 if k == 0 else psi[k - 1]
+        prev_x = p0[:, 0] if k == 0 else X[k - 1]
+        prev_y = p0[:, 1] if k == 0 else Y[k - 1]
+        m = int(blocks[k])
+        add(psi[k] - prev_psi, -np.inf, np.inf)  # bounds (m * max_turn) set at solve time
+        # A node of m steps turns at a constant rate: an exact arc of m chords.
+        rate = (psi[k] - prev_psi) / m
+        add(X[k] - prev_x - step * sum(ca.cos(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
+        add(Y[k] - prev_y - step * sum(ca.sin(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
+        # m measurements, counted at the node (the arc's end); the terminal ones at the last.
+        weight = m + (tail if k == Hn - 1 else 0)
+        for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho)):
+            info_sum[i] = info_sum[i] + weight * fim
+            objective += weights[i] * m * shaping / sum(blocks)
+        for block in _clearances(X[k], Y[k], S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, kappas if hard_threats else None):
+            add(block, 1.0, np.inf)
+    consistent = []
+    for i in range(N):
+        F = info_sum[i] / scales[i]
+        entries = ca.vertcat(F[0, 0], F[0, 1], F[1, 1])
+        consistent.append(entries)
+        add(lifted[i] - entries, 0.0, 0.0)
+        a, b, c = lifted[i][0], lifted[i][1], lifted[i][2]
+        objective += ca.log(a * c - b * b)
+
+    x = ca.vertcat(*[ca.vertcat(psi[k], X[k], Y[k]) for k in range(Hn)], *lifted)
+    p = ca.vertcat(*[ca.vec(q) for q in params])
+    g = ca.vertcat(*g)
+    opts = {"ipopt": dict(ipopt_items), "print_time": False, "error_on_fail": False}
+    solver = ca.nlpsol("horizon_nlp", "ipopt", {"x": x, "p": p, "f": -objective, "g": g}, opts)
+    problem = _Problem(
+        solver=solver,
+        objective=ca.Function("horizon_objective", [x, p], [objective], ["x", "p"], ["objective"]),
+        constraints=ca.Function("horizon_constraints", [x, p], [g], ["x", "p"], ["g"]),
+        evaluate=ca.Function("horizon_evaluate", [x, p], [objective, g], ["x", "p"], ["objective", "g"]),
+        information=ca.Function("horizon_information", [x, p], [ca.vertcat(*consistent)], ["x", "p"], ["information"]),
+        n_x=int(x.numel()),
+        n_g=int(g.numel()),
+        n_uavs=U,
+        horizon=Hn,
+        n_teams=N,
+        lbg=np.array(lbg, dtype=float),
+        ubg=np.array(ubg, dtype=float),
+        build_time=0.0,
+    )
+    object.__setattr__(problem, "build_time", time.perf_counter() - t0)
+    log.info("built horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s", U, Hn, problem.n_x, problem.n_g, problem.build_time)
+    return problem
+
+
+def _team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho) -> list:
+    """Per team at one node (positions ``Pk`` in km): its hybrid FIM and its shaping terms.
+
+    The shaping terms are the range force of eq. (8) and the soft factors of eq. (19), the
+    other teams' UAVs counting in the collision factors.
+    """
+    U = Pk.shape[0]
+    S = S_m / KM
+    out = []
+    for i, sensors in enumerate(team_sensors):
+        others = [r for r in range(U) if r not in rows[i]]
+        other = Pk[others, :] if others else ca.SX(0, 2)
+        P_i = Pk[rows[i], :]
+        fim = hybrid_fim_sx(KM * P_i, S_m[i, :].T, noise, sensors)
+        shaping = -range_force_sx(P_i, S[i, :].T, betas[i]) + soft_factors_sx(P_i, centers, kappas, other, rho)
+        out.append((fim, shaping))
+    return out
+
+
+def _clearances(x, y, S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, kappas) -> list:
+    """The hard clearances of one node, each as ``(distance / limit)^2 >= 1``.
+
+    Keep-out of the constrained UAVs from their team's estimate, separation of the
+    constrained pairs, and (when ``kappas`` is given) every UAV outside every threat's kappa.
+    """
+    blocks = []
+    keep = [((x[j] - S[int(team_of[j]), 0]) ** 2 + (y[j] - S[int(team_of[j]), 1]) ** 2) / radii[int(team_of[j])] ** 2 for j in keep_uavs]
+    if keep:
+        blocks.append(ca.vertcat(*keep))
+    sep = [((x[a] - x[b]) ** 2 + (y[a] - y[b]) ** 2) / min_sep**2 for a, b in sep_pairs]
+    if sep:
+        blocks.append(ca.vertcat(*sep))
+    if kappas is not None and centers.shape[0]:
+        hard = [((x[a] - centers[l, 0]) ** 2 + (y[a] - centers[l, 1]) ** 2) / kappas[l] ** 2 for a in range(x.shape[0]) for l in range(centers.shape[0])]
+        blocks.append(ca.vertcat(*hard))
+    return blocks
+
+
+def _within(x, g, lbg, ubg, tol: float = 1e-5) -> bool:
+    """``x`` finite and the constraint values ``g`` within their bounds (scaled constraints)."""
+    return bool(np.all(np.isfinite(x)) and np.all(np.isfinite(g)) and np.all(g >= lbg - tol) and np.all(g <= ubg + tol))
+
+
+def _all_pairs(n: int) -> tuple[tuple[int, int], ...]:
+    return tuple((a, b) for a in range(n) for b in range(a + 1, n))
+
+
+def default_blocks(horizon: int) -> tuple[int, ...]:
+    """Steps per planning node: the first 40 % one step each, then 4 and 8 steps (move blocking).
+
+    For ``horizon = 20`` this is eight 1-step nodes, six 4-step and six 8-step nodes: the plan
+    looks 80 s ahead with 20 nodes, far enough to see a loop of the turn-rate limit (72 s at
+    5 deg/s) that a 20-step plan cannot. ``blocks=(1,) * H`` plans every step.
+    """
+    fine = max(1, int(round(0.4 * horizon)))
+    rest = horizon - fine
+    return (1,) * fine + (4,) * (rest // 2) + (8,) * (rest - rest // 2)
+
+
+def node_states(blocks, step_length: float, P, headings, step_psi) -> tuple[np.ndarray, np.ndarray]:
+    """Node headings (H, U) sampled from per-step headings and node positions (H, U, 2) by the NLP's arcs."""
+    ends = np.cumsum(blocks) - 1
+    node_psi = step_psi[ends]
+    pos = np.zeros(node_psi.shape + (2,))
+    prev_p, prev_psi = np.asarray(P, dtype=float), np.asarray(headings, dtype=float)
+    for k, m in enumerate(blocks):
+        rate = (node_psi[k] - prev_psi) / m
+        arc = prev_psi[None, :] + np.arange(1, m + 1)[:, None] * rate[None, :]
+        prev_p = prev_p + step_length * np.stack([np.cos(arc).sum(0), np.sin(arc).sum(0)], axis=1)
+        pos[k] = prev_p
+        prev_psi = node_psi[k]
+    return node_psi, pos
+
+
+def step_headings(blocks, headings, node_psi) -> np.ndarray:
+    """Per-step headings (span, U) of a node plan (constant turn rate within a node)."""
+    ends = np.cumsum(blocks) - 1
+    out = np.zeros((int(sum(blocks)), node_psi.shape[1]))
+    prev = np.asarray(headings, dtype=float)
+    for k, m in enumerate(blocks):
+        rate = (node_psi[k] - prev) / m
+        start = ends[k] - m + 1
+        out[start : ends[k] + 1] = prev[None, :] + np.arange(1, m + 1)[:, None] * rate[None, :]
+        prev = node_psi[k]
+    return out
+
+
+def pack(problem: _Problem, psi: np.ndarray, pos: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The NLP variable vector of node headings (H, U) and positions (H, U, 2), m; lifted information consistent."""
+    steps = np.concatenate([psi[:, :, None], pos / KM], axis=2)  # (H, U, 3) -> psi, x, y per step
+    x = np.concatenate([steps.transpose(0, 2, 1).reshape(-1), np.zeros(3 * problem.n_teams)])
+    x[-3 * problem.n_teams :] = np.array(problem.information(x, p)).ravel()
+    return x
+
+
+def unpack(problem: _Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Node headings (H, U) and positions (H, U, 2), m, of an NLP variable vector."""
+    U, Hn = problem.n_uavs, problem.horizon
+    steps = x[: 3 * U * Hn].reshape(Hn, 3, U)
+    return steps[:, 0, :], np.stack([steps[:, 1, :], steps[:, 2, :]], axis=2) * KM
+
+
+def turn_bounds(problem: _Problem, blocks, max_turn: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constraint bounds with each node's turn limited to ``m * max_turn`` (m its steps)."""
+    lbg, ubg = problem.lbg.copy(), problem.ubg.copy()
+    per = problem.per_step_g
+    for k, m in enumerate(blocks):
+        lbg[k * per : k * per + problem.n_uavs] = -m * max_turn
+        ubg[k * per : k * per + problem.n_uavs] = m * max_turn
+    return lbg, ubg
+
+
+def shift_steps(v: np.ndarray, per_node: int, blocks) -> np.ndarray:
+    """Shift a node-major vector (multipliers) by one step; the tail is kept.
+
+    Single-step nodes move up by one node; a longer node moves by a fraction of itself
+    only, so its multipliers stay where they are.
+    """
+    horizon = len(blocks)
+    body, tail = v[: per_node * horizon], v[per_node * horizon :]
+    nodes = body.reshape(horizon, per_node).copy()
+    fine = next((k for k, m in enumerate(blocks) if m > 1), horizon)
+    if fine > 1:
+        nodes[: fine - 1] = nodes[1:fine]
+    return np.concatenate([nodes.ravel(), tail])

@@ -21,7 +21,7 @@ from models import NoiseModel
 from planner import Scenario, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict, simulate
 from planner.events import EVENT_TYPES, GpsNoise, MeasurementOutlier, SensorDropout, UavLost, event_from_dict, event_to_dict
 from planner.scenario import ScenarioError, ScenarioTypeError
-from planner.simulation import _outlier_offset
+from planner.closed_loop.faults import outlier_offset as _outlier_offset
 
 
 @pytest.fixture(autouse=True)

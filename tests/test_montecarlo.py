@@ -81,7 +81,9 @@ def test_summary_content(serial, scenario):
 
 def test_quantile_keeps_infinities():
     data = np.array([[np.inf, 1.0], [np.inf, 3.0]])[:, :, None]
-    stats = mc_module._series_stats(data)
+    from planner.studies.campaign_summary import _series_stats
+
+    stats = _series_stats(data)
     assert stats.median[0, 0] == np.inf and stats.p95[0, 0] == np.inf and stats.median[1, 0] == 2.0
 
 

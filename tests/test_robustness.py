@@ -528,8 +528,8 @@ def test_loading_a_scenario_never_executes_code(tmp_path, monkeypatch):
         load_scenario(raw)
     assert not marker.exists()
     monkeypatch.undo()
-    for module in ("planner/scenario.py", "planner/events.py"):
-        source = (ROOT / module).read_text(encoding="utf-8")
+    for module in sorted((ROOT / "planner" / "scenario").glob("*.py")):  # the model, the reader, the events
+        source = module.read_text(encoding="utf-8")
         for word in ("pickle", "eval(", "exec(", "yaml", "marshal", "__import__", "importlib", "subprocess"):
             assert word not in source, (module, word)
 

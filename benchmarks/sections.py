@@ -47,7 +47,7 @@ def _myopic_states(scn, run_steps: int, picks):
 
 def section_myopic(cfg) -> dict:
     from planner import MyopicPlanner
-    from planner._structure import check_plan_inputs
+    from planner.scenario.layout import check_plan_inputs
 
     quick = cfg.quick
     scn = scenario("fig1e_mixed.toml")
@@ -153,7 +153,7 @@ def section_myopic(cfg) -> dict:
 
 def section_scaling(cfg) -> dict:
     from planner import MyopicPlanner
-    from planner._structure import check_plan_inputs
+    from planner.scenario.layout import check_plan_inputs
 
     counts = (1, 5, 20) if cfg.quick else (1, 5, 20, 50)
     results = []
@@ -742,7 +742,7 @@ def _cpu_snapshot(pool):
 
 
 def section_montecarlo(cfg) -> dict:
-    from planner.montecarlo import montecarlo
+    from planner.studies.montecarlo import montecarlo
 
     scn = scenario("fig1a_sc_sc.toml")
     runs, steps = (4, 100) if cfg.quick else (8, 300)

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from planner import load_scenario, simulate
-from planner.comparison import DEFAULT_TARGET_AREA, compare_results, format_table
+from planner.studies.comparison import DEFAULT_TARGET_AREA, compare_results, format_table
 from planner.plotting import plot_comparison, save_figure
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"

@@ -27,6 +27,7 @@ True
 from .errors import ScenarioError, ScenarioTypeError
 from .model import DYNAMIC, INFORMATION_MODES, Scenario, Team, Threat, n_measurements
 from .reader import load_scenario, scenario_from_dict
+from .zones import NoFlyZone
 from .writer import dump_scenario_toml, save_scenario, scenario_to_dict
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "INFORMATION_MODES",
     "Team",
     "Threat",
+    "NoFlyZone",
     "Scenario",
     "ScenarioError",
     "ScenarioTypeError",

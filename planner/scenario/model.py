@@ -21,6 +21,7 @@ from models import NoiseModel
 from models._checks import MIN_RANGE, SENSOR_KINDS, as_float, as_point, as_points, as_sensors, check_ranges
 
 from .events import EVENT_TYPES, UavLost
+from .zones import NoFlyZone, as_polygon, check_start_positions
 
 
 DYNAMIC = "dynamic"
@@ -123,14 +124,21 @@ class Threat(_ValueEquality):
     kappa : float, m
         Threat range scale: the steering objective is multiplied by
         ``1 - exp(-||p - center|| / kappa)`` for every UAV position ``p``.
+    hard_radius : float, m, optional
+        A circle no UAV's path may enter, guaranteed by the safety layer
+        (:mod:`planner.steering.safety`) in both planning modes; ``None`` (default): the soft
+        factor alone, which gives no distance anybody can count on.
     """
 
     center: np.ndarray
     kappa: float
+    hard_radius: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _readonly(as_point("center", self.center)))
         object.__setattr__(self, "kappa", as_float("kappa", self.kappa, positive=True))
+        if self.hard_radius is not None:
+            object.__setattr__(self, "hard_radius", as_float("hard_radius", self.hard_radius, nonnegative=True))
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,6 +280,14 @@ class Scenario(_ValueEquality):
         Steer on the next step's FIM alone, or on the accumulated information plus it.
     name, description : str, optional
         Labels.
+    no_fly_zones : sequence of NoFlyZone, optional
+        Airspace no UAV path may enter (simple polygons, convex or not). Default none.
+    operating_area : (n, 2) array, m, optional
+        A simple polygon every UAV path must stay inside; ``None`` (default): no limit.
+    min_separation : float, m
+        Distance no two active UAVs come within, at any instant, guaranteed by the safety
+        layer in both modes (default 100). ``0`` restores the paper's soft collision factor
+        alone (for reproducing the paper; then no distance is guaranteed).
     events : sequence of events, optional
         Faults to inject into a run (:mod:`planner.scenario.events`: ``UavLost``, ``SensorDropout``,
         ``MeasurementOutlier``, ``GpsNoise``); their ``uav`` indices count the UAVs of all
@@ -295,6 +311,9 @@ class Scenario(_ValueEquality):
     name: str = ""
     description: str = ""
     events: tuple = ()
+    no_fly_zones: tuple = ()
+    operating_area: np.ndarray | None = None
+    min_separation: float = 100.0
 
     def __post_init__(self) -> None:
         teams = self._as_tuple("teams", self.teams, Team)
@@ -312,6 +331,9 @@ class Scenario(_ValueEquality):
         name = _check_name("name", self.name)
         description = _check_name("description", self.description)
         events = self._as_events(self.events, sum(t.n_uavs for t in teams))
+        zones = self._as_tuple("no_fly_zones", self.no_fly_zones, NoFlyZone)
+        area = None if self.operating_area is None else as_polygon("operating_area", self.operating_area)
+        min_separation = as_float("min_separation", self.min_separation, nonnegative=True)
 
         labels = [f"teams[{i}].uav_positions[{j}]" for i, t in enumerate(teams) for j in range(t.n_uavs)]
         points = np.concatenate([t.uav_positions for t in teams])
@@ -328,6 +350,7 @@ class Scenario(_ValueEquality):
                         f"{labels[a]} = {points[a].tolist()} sits on threats[{l}].center: a UAV must not "
                         f"start at a threat's center"
                     )
+        check_start_positions(points, labels, zones, threats, area, min_separation)
 
         for field, value in (
             ("teams", teams),
@@ -339,6 +362,9 @@ class Scenario(_ValueEquality):
             ("name", name),
             ("description", description),
             ("events", events),
+            ("no_fly_zones", zones),
+            ("operating_area", area),
+            ("min_separation", min_separation),
         ):
             object.__setattr__(self, field, value)
 
@@ -435,6 +461,16 @@ class Scenario(_ValueEquality):
     def threat_centers(self) -> np.ndarray:
         """(L, 2) threat centers, m (``(0, 2)`` without threats)."""
         return np.reshape(np.array([t.center for t in self.threats], dtype=float), (-1, 2))
+
+    @property
+    def hard_threats(self) -> list[int]:
+        """Indices of the threats with a hard circle (``hard_radius > 0``)."""
+        return [l for l, t in enumerate(self.threats) if t.hard_radius]
+
+    @property
+    def guarantees(self) -> bool:
+        """Whether the safety layer has anything to guarantee beyond the keep-out circles."""
+        return self.min_separation > 0 or bool(self.no_fly_zones) or self.operating_area is not None or bool(self.hard_threats)
 
     @property
     def threat_kappas(self) -> np.ndarray:

@@ -21,6 +21,7 @@ from models import NoiseModel
 from .errors import ScenarioError, ScenarioTypeError
 from .events import EVENT_TYPES
 from .model import Scenario, Team, Threat
+from .zones import NoFlyZone, as_polygon
 from .schema import (
     _CONTEXTS,
     _EVENT_FIELDS,
@@ -31,7 +32,9 @@ from .schema import (
     _SCENARIO_FIELDS,
     _TABLES,
     _TEAM_FIELDS,
+    _AREA_FIELDS,
     _THREAT_FIELDS,
+    _ZONE_FIELDS,
     _Field,
     _is_number,
     _path_str,
@@ -47,7 +50,7 @@ def _line_of(lines: Sequence[str], path: Sequence) -> int | None:
     path = tuple(path)
     if path[0] in _CONTEXTS and len(path) > 1 and isinstance(path[1], int):
         context, rest = path[:2], path[2:]
-    elif path[0] == "noise" and len(path) > 1:
+    elif path[0] in ("noise", "operating_area") and len(path) > 1:
         context, rest = path[:1], path[1:]
     else:
         context, rest = (), path
@@ -290,6 +293,23 @@ class _Loader:
             self.check_keys(table, context, _THREAT_FIELDS)
             threats.append(self.build(Threat, self.read_fields(table, context, _THREAT_FIELDS), context, _THREAT_FIELDS))
 
+        zones = []
+        for z, table in enumerate(self.array_of_tables(document.get("no_fly_zones", []), ("no_fly_zones",))):
+            context = ("no_fly_zones", z)
+            self.check_keys(table, context, _ZONE_FIELDS)
+            zones.append(self.build(NoFlyZone, self.read_fields(table, context, _ZONE_FIELDS), context, _ZONE_FIELDS))
+
+        area = None
+        if "operating_area" in document:
+            context = ("operating_area",)
+            table = self.table(document["operating_area"], context)
+            self.check_keys(table, context, _AREA_FIELDS)
+            values = self.read_fields(table, context, _AREA_FIELDS)
+            try:
+                area = as_polygon("operating_area", values["vertices"])
+            except (ValueError, TypeError) as exc:
+                raise self.locate(exc, context, _AREA_FIELDS) from exc
+
         events = [
             self.event(table, ("events", e))
             for e, table in enumerate(self.array_of_tables(document.get("events", []), ("events",)))
@@ -297,7 +317,7 @@ class _Loader:
 
         return self.build(
             Scenario,
-            dict(top, teams=tuple(teams), threats=tuple(threats), noise=noise, events=tuple(events)),
+            dict(top, teams=tuple(teams), threats=tuple(threats), noise=noise, events=tuple(events), no_fly_zones=tuple(zones), operating_area=area),
             (),
             _SCENARIO_FIELDS,
         )

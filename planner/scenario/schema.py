@@ -57,6 +57,7 @@ _SCENARIO_FIELDS = (
     _Field("turn_rate_deg", "number", (_Form("turn_rate_deg", "deg/s"), _Form("turn_rate", "rad/s", 1.0 / _DEG))),
     _length("clearance", "number"),
     _plain("information", "string"),
+    _length("min_separation", "number"),
 )
 _NOISE_FIELDS = (
     _angle("sigma_aoa", "number", "rad", required=True),
@@ -78,7 +79,13 @@ _TEAM_FIELDS = (
 _THREAT_FIELDS = (
     _length("center", "point", required=True),
     _length("kappa", "number", required=True),
+    _length("hard_radius", "number"),
 )
+_ZONE_FIELDS = (
+    _plain("name", "string"),
+    _length("vertices", "points", required=True),
+)
+_AREA_FIELDS = (_length("vertices", "points", required=True),)
 # [[events]]: the fields of each event type (planner.scenario.events), besides its "type".
 _EVENT_FIELDS = {
     "uav_lost": (_plain("step", "integer", required=True), _plain("uav", "integer", required=True)),
@@ -100,8 +107,15 @@ _EVENT_FIELDS = {
         _plain("uav", "integer"),
     ),
 }
-_TABLES = {"noise": "table", "teams": "array of tables", "threats": "array of tables", "events": "array of tables"}
-_CONTEXTS = ("teams", "threats", "events")  # arrays of tables
+_TABLES = {
+    "noise": "table",
+    "operating_area": "table",
+    "teams": "array of tables",
+    "threats": "array of tables",
+    "no_fly_zones": "array of tables",
+    "events": "array of tables",
+}
+_CONTEXTS = ("teams", "threats", "no_fly_zones", "events")  # arrays of tables
 _RESERVED = {
     "horizon": "receding-horizon planner settings",
     "run": "run settings",

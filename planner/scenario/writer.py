@@ -35,6 +35,7 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         turn_rate_deg=scenario.turn_rate_deg,
         clearance=scenario.clearance,
         information=scenario.information,
+        min_separation=scenario.min_separation,
     )
     noise = scenario.noise
     out["noise"] = {
@@ -58,7 +59,14 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         )
         teams.append(entry)
     out["teams"] = teams
-    out["threats"] = [{"center": t.center.tolist(), "kappa": t.kappa} for t in scenario.threats]
+    out["threats"] = [
+        {"center": t.center.tolist(), "kappa": t.kappa, **({"hard_radius": t.hard_radius} if t.hard_radius is not None else {})}
+        for t in scenario.threats
+    ]
+    if scenario.no_fly_zones:
+        out["no_fly_zones"] = [{**({"name": z.name} if z.name else {}), "vertices": z.vertices.tolist()} for z in scenario.no_fly_zones]
+    if scenario.operating_area is not None:
+        out["operating_area"] = {"vertices": scenario.operating_area.tolist()}
     if scenario.events:
         out["events"] = [event_to_dict(e) for e in scenario.events]
     return out

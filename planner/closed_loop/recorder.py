@@ -49,6 +49,7 @@ class Recorder:
         self.solver_iterations = np.zeros(steps, dtype=int)
         self.solver_time = np.zeros(steps)
         self.fallback = np.zeros(steps, dtype=bool)
+        self.unsafe = np.zeros((steps, U), dtype=bool)
         # Row 0 of the allocation before any is made; later rows start as a copy of the one
         # before, so a lost UAV keeps the kind it last had.
         self.sensors[0] = first_sensors
@@ -88,6 +89,7 @@ class Recorder:
         self.solver_iterations[k] = step.iterations
         self.solver_time[k] = step.solver_time
         self.fallback[k] = step.fallback
+        self.unsafe[k] = step.unsafe
         self.planning_time[k] = step.plan_time
 
     def result(self, layout, emitters: np.ndarray, metadata: dict, scenario) -> SimulationResult:
@@ -109,6 +111,7 @@ class Recorder:
             solver_iterations=self.solver_iterations,
             solver_time=self.solver_time,
             fallback=self.fallback,
+            unsafe=self.unsafe,
             active=self.active,
             measured=self.measured,
             can_localize=self.can_localize,

@@ -23,6 +23,7 @@ from ..scenario import Scenario
 from ..scenario.events import event_to_dict
 from ..scenario.layout import layout_of
 from ..steering import GRADIENTS, MyopicPlanner, RecedingHorizonPlanner
+from ..steering.safety import SafetyLayer
 from .faults import EventSchedule
 from .recorder import Recorder
 from .stages import allocate_sensors, certify, estimate, measure, move, plan, take_losses
@@ -108,6 +109,7 @@ def simulate(
         scenario=scenario, positions=np.array(scenario.uav_positions, dtype=float), headings=np.array(scenario.uav_headings, dtype=float),
         active=np.ones(layout.n_uavs, dtype=bool), teams=teams, planner=planner, template=planner,
         plan_teams=np.arange(layout.n_teams), plan_uavs=np.arange(layout.n_uavs),
+        safety=SafetyLayer(scenario, keep_out_margin=getattr(_myopic_of(planner), "keep_out_margin", None)),
     )
     emitters = np.array([team.emitter for team in teams])
     recorder = Recorder(steps, layout.n_uavs, layout.n_teams, np.concatenate([t.kinds if t.kinds is not None else t.combos[0] for t in teams]))
@@ -127,7 +129,7 @@ def simulate(
         recorder.index(k, loop, emitters)
         if k < steps:
             step = plan(loop, faults, mode, use_prior, layout, k)
-            step = certify(step, loop, faults)
+            step = certify(step, loop, faults, mode)
             move(loop, step, faults)
             recorder.step(k, step)
         if progress is not None:
@@ -147,6 +149,10 @@ def simulate(
         "wall_time": time.perf_counter() - t_start,
     }
     return recorder.result(layout, emitters, metadata, scenario)
+
+
+def _myopic_of(planner):
+    return planner.myopic if isinstance(planner, RecedingHorizonPlanner) else planner
 
 
 def _check_arguments(scenario, steps, mode, planner, gradient, horizon, progress) -> tuple[int, str]:

@@ -204,6 +204,8 @@ class StepPlan:
         current reported positions and headings.
     planned, loitering : (U,) bool ndarray
         UAVs the planner moved; UAVs of teams that cannot localize, turning at the limit.
+    unsafe : (U,) bool ndarray
+        UAVs the safety layer found no admissible heading for (set by :func:`certify`).
     keep_out_active : (U,) bool ndarray
     singular : (N,) bool ndarray
     status : str
@@ -223,6 +225,8 @@ class StepPlan:
     solver_time: float = 0.0
     plan_time: float = 0.0
     fallback: bool = False
+    unsafe: np.ndarray | None = None
+    planner_args: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -266,6 +270,7 @@ def _planned(loop: LoopState, faults: Faults, out: StepPlan, mode: str, use_prio
     else:
         teams, uavs = loop.plan_teams, loop.plan_uavs
         args = (reported[uavs], H[uavs], loop.estimates[teams], tuple(kinds[i] for i in teams), priors[teams])
+    out.planner_args = args
     plan = _call_planner(loop.planner, mode, *args)
     step_P, step_H = plan.positions, plan.headings
     bad = ~(np.all(np.isfinite(step_P), axis=1) & np.isfinite(step_H))
@@ -328,14 +333,42 @@ def plan(loop: LoopState, faults: Faults, mode: str, use_priors: bool, layout, k
 # 7. certification
 
 
-def certify(step: StepPlan, loop: LoopState, faults: Faults) -> StepPlan:
-    """Every executed step passes here, between planning and moving.
+def certify(step: StepPlan, loop: LoopState, faults: Faults, mode: str = "myopic") -> StepPlan:
+    """Every executed step passes the safety layer here, between planning and moving.
 
-    The safety layer that certifies each step on its chords (separation, no-fly zones, hard
-    threat circles, the operating area) is applied here; today the keep-out rule inside the
-    planners is the only guarantee, so the step passes unchanged.
+    The layer (:mod:`planner.steering.safety`) keeps each moving UAV's proposed heading if
+    the step is admissible on its chords, and otherwise takes the admissible heading closest
+    to it. In horizon mode a first step the layer does not certify is replaced by the
+    myopic step, then certified, and the step says so (``fallback``, ``status``).
     """
+    layer = loop.safety
+    moving = step.planned | step.loitering
+    reported, H, S = faults.reported, loop.headings, loop.estimates
+    kwargs = dict(active=moving, gps_sigma=faults.gps_sigma)
+    if mode == "horizon" and layer.enforcing and step.planned.any() and not step.fallback:
+        if layer.admissible(reported, H, step.headings, S, proposed_positions=step.positions, **kwargs):
+            step.unsafe = np.zeros(moving.shape, dtype=bool)
+            return step
+        _myopic_instead(step, loop)
+    safe = layer.certify(reported, H, step.headings, S, proposed_positions=step.positions, **kwargs)
+    step.positions[moving] = safe.positions[moving]
+    step.headings[moving] = safe.headings[moving]
+    step.unsafe = safe.unsafe & moving
     return step
+
+
+def _myopic_instead(step: StepPlan, loop: LoopState) -> None:
+    """The horizon step failed certification: the planned UAVs take the myopic step."""
+    planner = loop.planner
+    P, H, S, kinds, priors = step.planner_args
+    myopic = planner.myopic._plan(P, H, S, kinds, np.zeros_like(priors))
+    uavs = loop.plan_uavs
+    step.positions[uavs] = myopic.positions
+    step.headings[uavs] = myopic.headings
+    step.keep_out_active[uavs] = myopic.keep_out_active
+    step.fallback = True
+    step.status = f"{step.status} (failed certification: myopic step)"
+    planner.discard_plan()  # the plan was not flown: warm-start afresh
 
 
 # --------------------------------------------------------------------------------------------

@@ -146,6 +146,8 @@ class LoopState:
         The planner the run started with (its settings rebuild ``planner`` after a loss).
     plan_teams, plan_uavs : int ndarrays
         Which teams and UAVs ``planner`` plans.
+    safety : SafetyLayer
+        Certifies every executed step (:mod:`planner.steering.safety`).
     full_plan : bool
         ``planner`` plans every UAV (no UAV lost yet).
     """
@@ -159,6 +161,7 @@ class LoopState:
     template: object
     plan_teams: np.ndarray
     plan_uavs: np.ndarray
+    safety: object = None
     full_plan: bool = True
     held_steps: int = 0
     event_log: list = field(default_factory=list)

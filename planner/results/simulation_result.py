@@ -56,7 +56,13 @@ class SimulationResult:
     solver_time : (steps,) ndarray, s
         Horizon mode: IPOPT wall time (0 in myopic mode).
     fallback : (steps,) bool ndarray
-        Horizon mode: steps that fell back to the myopic step.
+        Horizon mode: steps that fell back to the myopic step (a failed solve, or a first
+        step the safety layer did not certify).
+    unsafe : (steps, U) bool ndarray
+        Steps where the safety layer found no admissible heading for the UAV and it took
+        the heading that maximised its worst clearance instead (:mod:`planner.steering.safety`;
+        in paper mode, ``min_separation = 0`` and no zones: steps whose chord entered a
+        keep-out circle or left no loiter circle clear of it).
     active : (steps+1, U) bool ndarray
         False from the index at which a UAV is lost (``UavLost`` event) on.
     measured : (steps+1, U) bool ndarray
@@ -95,6 +101,7 @@ class SimulationResult:
     solver_iterations: np.ndarray
     solver_time: np.ndarray
     fallback: np.ndarray
+    unsafe: np.ndarray
     active: np.ndarray
     measured: np.ndarray
     can_localize: np.ndarray

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -80,6 +80,9 @@ class HorizonPlan:
         UAVs whose executed heading the keep-out safety rule changed.
     singular : (N,) bool ndarray
         Teams whose myopic information was singular (fallback steps only).
+    safety_changed, unsafe : (U,) bool ndarray
+        From :meth:`RecedingHorizonPlanner.plan`: UAVs whose heading the safety layer
+        replaced (fallback steps), and UAVs it found no admissible heading for.
     """
 
     positions: np.ndarray
@@ -97,7 +100,8 @@ class HorizonPlan:
     initial_objective: float
     keep_out_active: np.ndarray
     singular: np.ndarray
-
+    safety_changed: np.ndarray | None = None
+    unsafe: np.ndarray | None = None
 
 
 class RecedingHorizonPlanner:
@@ -110,10 +114,12 @@ class RecedingHorizonPlanner:
         Planned steps H (default 20).
     gradient : {"exact", "finite-difference"}
         Gradient of the myopic planner used for the initial rollout and the fallback.
-    min_separation : float
-        Hard minimum distance between any two UAVs at every planned step, m.
+    min_separation : float, optional
+        Hard minimum distance between any two UAVs at every planned node, m; default the
+        scenario's (``0``: no separation constraint).
     hard_threats : bool
-        Make every threat a hard keep-out circle of radius kappa (soft factors stay).
+        Also make every threat a hard keep-out circle of radius kappa (soft factors stay).
+        Threats with a ``hard_radius`` are hard circles of that radius in any case.
     warm_start : bool
         Start each solve from the previous solution shifted by one step (primal and duals).
     blocks : sequence of int, optional
@@ -133,7 +139,7 @@ class RecedingHorizonPlanner:
         horizon: int = 20,
         *,
         gradient: str = "exact",
-        min_separation: float = 100.0,
+        min_separation: float | None = None,
         hard_threats: bool = False,
         warm_start: bool = True,
         blocks=None,
@@ -144,7 +150,7 @@ class RecedingHorizonPlanner:
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
-        self.min_separation = as_float("min_separation", min_separation, positive=True)
+        self.min_separation = scenario.min_separation if min_separation is None else as_float("min_separation", min_separation, nonnegative=True)
         if ipopt_options is not None and not isinstance(ipopt_options, dict):
             raise TypeError(f"ipopt_options must be a dict, got {type(ipopt_options).__name__}")
         for name, flag in (("hard_threats", hard_threats), ("warm_start", warm_start)):
@@ -173,6 +179,20 @@ class RecedingHorizonPlanner:
         self._constraints = None  # (keep_uavs, sep_pairs) in force
         self.builds = 0
 
+    def _hard_radii(self) -> np.ndarray:
+        """(T,) m: each threat's hard circle in the NLP (kappa with ``hard_threats``), plus one step for the chords."""
+        radii = np.array([t.hard_radius or 0.0 for t in self.scenario.threats], dtype=float)
+        if self.hard_threats:
+            radii = np.maximum(radii, self.layout.threat_kappas)
+        return np.where(radii > 0, radii + self.layout.step_length, 0.0)
+
+    def _hard_circles(self) -> tuple[int, ...]:
+        return tuple(int(l) for l in np.flatnonzero(self._hard_radii() > 0))
+
+    def discard_plan(self) -> None:
+        """The last plan was not flown (its first step failed certification): do not warm-start from it."""
+        self._previous = None
+
     def reset(self) -> None:
         """Forget the previous solution: the next call starts cold from the myopic rollout."""
         self._previous = None
@@ -187,7 +207,7 @@ class RecedingHorizonPlanner:
         if constraints is None:
             constraints = self._constraints or (tuple(range(self.layout.n_uavs)), _all_pairs(self.layout.n_uavs))
         info = _build.cache_info()
-        problem = _build(tuple(team_sensors), self.layout.threat_centers.shape[0], self.blocks, self.hard_threats,
+        problem = _build(tuple(team_sensors), self.layout.threat_centers.shape[0], self.blocks, self._hard_circles(),
                          self._ipopt_items, *constraints)
         if _build.cache_info().misses > info.misses:
             self.builds += 1
@@ -208,24 +228,53 @@ class RecedingHorizonPlanner:
         gaps = np.linalg.norm(P[:, None] - P[None], axis=-1) - self.min_separation
         pairs = _all_pairs(lay.n_uavs)
         keep_needed = {j for j in range(lay.n_uavs) if to_centre[j] <= reach}
-        sep_needed = {(a, b) for a, b in pairs if gaps[a, b] <= 2 * reach}
+        sep_needed = {(a, b) for a, b in pairs if gaps[a, b] <= 2 * reach} if self.min_separation > 0 else set()
         if self._constraints is not None:
             keep, sep = self._constraints
             if keep_needed <= set(keep) and sep_needed <= set(sep):
                 return self._constraints
         keep = tuple(j for j in range(lay.n_uavs) if to_centre[j] <= 1.5 * reach)
-        sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach)
+        sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach) if self.min_separation > 0 else ()
         self._constraints = (keep, sep)
         return self._constraints
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> HorizonPlan:
-        """Plan H steps for every UAV and return the first.
+        """Plan H steps for every UAV and return the first, certified by the safety layer.
 
         Parameters are those of :meth:`MyopicPlanner.plan`; ``fim_prior`` (N, 2, 2) is the
-        information gathered so far (zero if omitted).
+        information gathered so far (zero if omitted). A first step that the safety layer
+        (:mod:`planner.steering.safety`) does not certify falls back to the certified myopic
+        step, and the plan says so (``fallback``, ``status``).
         """
         args = check_plan_inputs(self.layout, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior)
-        return self._plan(*args)
+        t0 = time.perf_counter()
+        plan = self._plan(*args)
+        return replace(self.certified(plan, *args), solve_time=time.perf_counter() - t0)
+
+    def certified(self, plan: HorizonPlan, P, headings, S, team_sensors, priors, active=None, gps_sigma=None) -> HorizonPlan:
+        """``plan`` if the safety layer certifies its first step; else the certified myopic step."""
+        safety = self.myopic.safety
+        U = plan.positions.shape[0]
+        if not safety.enforcing:  # paper mode: nothing beyond the keep-out to certify; flags only
+            safe = safety.certify(P, headings, plan.headings, S, active=active, proposed_positions=plan.positions)
+            return replace(plan, safety_changed=safe.changed, unsafe=safe.unsafe)
+        if not plan.fallback and safety.admissible(P, headings, plan.headings, S, active=active, gps_sigma=gps_sigma, proposed_positions=plan.positions):
+            return replace(plan, safety_changed=np.zeros(U, dtype=bool), unsafe=np.zeros(U, dtype=bool))
+        status = plan.status
+        if not plan.fallback:
+            log.info("horizon step failed certification; the certified myopic step instead")
+            self.discard_plan()
+            step = self.myopic._plan(P, headings, S, team_sensors, np.zeros_like(priors))
+            status = f"{status} (failed certification: myopic step)"
+            plan = replace(plan, positions=step.positions, headings=step.headings, keep_out_active=step.keep_out_active,
+                           singular=step.singular, fallback=True, success=False)
+        safe = safety.certify(P, headings, plan.headings, S, active=active, gps_sigma=gps_sigma, proposed_positions=plan.positions)
+        trajectory = np.full_like(plan.trajectory, np.nan)
+        trajectory[0] = safe.positions
+        heading_traj = np.full_like(plan.heading_trajectory, np.nan)
+        heading_traj[0] = safe.headings
+        return replace(plan, positions=safe.positions, headings=safe.headings, trajectory=trajectory, heading_trajectory=heading_traj,
+                       status=status, safety_changed=safe.changed, unsafe=safe.unsafe)
 
     def _parameters(self, P, headings, S, priors) -> np.ndarray:
         lay = self.layout
@@ -253,9 +302,10 @@ class RecedingHorizonPlanner:
             lay.betas,
             lay.threat_centers / KM,
             lay.threat_kappas / KM,
+            self._hard_radii() / KM,
             np.array([lay.clearance / KM]),
             (lay.hard_radii + self.myopic.keep_out_margin) / KM,
-            np.array([self.min_separation / KM]),
+            np.array([max(self.min_separation, 1e-3) / KM]),
             np.array([lay.step_length / KM]),
             np.array([lay.max_turn]),
         ]

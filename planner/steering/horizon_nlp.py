@@ -86,13 +86,14 @@ class _Problem:
 
 
 @lru_cache(maxsize=64)
-def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: bool, ipopt_items: tuple, keep_uavs=None, sep_pairs=None) -> _Problem:
+def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_circles: tuple[int, ...], ipopt_items: tuple, keep_uavs=None, sep_pairs=None) -> _Problem:
     """Multiple-shooting NLP with the information matrices lifted into variables.
 
     Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
     then the normalised information entries ``(a, b, c)`` of each team. Lifting the
     information keeps the Hessian of the Lagrangian block-sparse (each step's FIM depends on
-    that step's positions only), which makes each IPOPT iteration cheap.
+    that step's positions only), which makes each IPOPT iteration cheap. ``hard_circles``
+    names the threats whose hard circle (radius a parameter) every node keeps out of.
     """
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
@@ -111,12 +112,13 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
     betas = ca.SX.sym("betas", N)
     centers = ca.SX.sym("threat_centers_km", n_threats, 2)
     kappas = ca.SX.sym("threat_kappas_km", n_threats)
+    hard_radii = ca.SX.sym("threat_hard_radii_km", n_threats)
     rho = ca.SX.sym("clearance_km")
     radii = ca.SX.sym("hard_radii_km", N)
     min_sep = ca.SX.sym("min_separation_km")
     step = ca.SX.sym("step_length_km")
     max_turn = ca.SX.sym("max_turn")
-    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn]
+    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, hard_radii, rho, radii, min_sep, step, max_turn]
 
     psi = [ca.SX.sym(f"psi_{k}", U) for k in range(Hn)]
     X = [ca.SX.sym(f"x_{k}", U) for k in range(Hn)]
@@ -151,7 +153,7 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_threats: 
         for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho)):
             info_sum[i] = info_sum[i] + weight * fim
             objective += weights[i] * m * shaping / sum(blocks)
-        for block in _clearances(X[k], Y[k], S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, kappas if hard_threats else None):
+        for block in _clearances(X[k], Y[k], S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, hard_radii, hard_circles):
             add(block, 1.0, np.inf)
     consistent = []
     for i in range(N):
@@ -206,11 +208,11 @@ def _team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho)
     return out
 
 
-def _clearances(x, y, S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, kappas) -> list:
+def _clearances(x, y, S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, hard_radii, hard_circles) -> list:
     """The hard clearances of one node, each as ``(distance / limit)^2 >= 1``.
 
     Keep-out of the constrained UAVs from their team's estimate, separation of the
-    constrained pairs, and (when ``kappas`` is given) every UAV outside every threat's kappa.
+    constrained pairs, and every UAV outside the hard circle of each threat in ``hard_circles``.
     """
     blocks = []
     keep = [((x[j] - S[int(team_of[j]), 0]) ** 2 + (y[j] - S[int(team_of[j]), 1]) ** 2) / radii[int(team_of[j])] ** 2 for j in keep_uavs]
@@ -219,8 +221,8 @@ def _clearances(x, y, S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers,
     sep = [((x[a] - x[b]) ** 2 + (y[a] - y[b]) ** 2) / min_sep**2 for a, b in sep_pairs]
     if sep:
         blocks.append(ca.vertcat(*sep))
-    if kappas is not None and centers.shape[0]:
-        hard = [((x[a] - centers[l, 0]) ** 2 + (y[a] - centers[l, 1]) ** 2) / kappas[l] ** 2 for a in range(x.shape[0]) for l in range(centers.shape[0])]
+    if hard_circles:
+        hard = [((x[a] - centers[l, 0]) ** 2 + (y[a] - centers[l, 1]) ** 2) / hard_radii[l] ** 2 for a in range(x.shape[0]) for l in hard_circles]
         blocks.append(ca.vertcat(*hard))
     return blocks
 

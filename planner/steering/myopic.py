@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import casadi as ca
@@ -24,6 +24,7 @@ from models.objective import SINGULAR_RATIO, log_det_sx, log_objective_sx
 from ..scenario.layout import Layout, check_plan_inputs, layout_of
 from .._kernel import BufferedFunction
 from .kinematics import keep_out_step, turn_radius
+from .safety import SafetyLayer
 
 log = logging.getLogger(__name__)
 
@@ -159,6 +160,10 @@ class MyopicPlan:
         UAVs whose heading the keep-out rule changed.
     solve_time : float, s
         Wall time of the planning call.
+    safety_changed : (U,) bool ndarray
+        UAVs whose heading the safety layer replaced (:meth:`MyopicPlanner.plan` only).
+    unsafe : (U,) bool ndarray
+        UAVs for which the safety layer found no admissible heading (:meth:`MyopicPlanner.plan` only).
     """
 
     positions: np.ndarray
@@ -168,6 +173,8 @@ class MyopicPlan:
     singular: np.ndarray
     keep_out_active: np.ndarray
     solve_time: float
+    safety_changed: np.ndarray | None = None
+    unsafe: np.ndarray | None = None
 
 
 class MyopicPlanner:
@@ -200,6 +207,7 @@ class MyopicPlanner:
         self.delta = as_float("delta", delta, positive=True)
         self.keep_out_margin = self.layout.step_length if keep_out_margin is None else as_float("keep_out_margin", keep_out_margin, nonnegative=True)
         self._kernels: dict = {}
+        self._safety: SafetyLayer | None = None
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> MyopicPlan:
         """Next waypoint of every UAV.
@@ -220,9 +228,23 @@ class MyopicPlanner:
         Returns
         -------
         MyopicPlan
+            The gradient step passed through the scenario's safety layer
+            (:mod:`planner.steering.safety`): with ``min_separation > 0``, no-fly zones, hard
+            threat circles or an operating area, every waypoint is certified on its chord.
         """
         args = check_plan_inputs(self.layout, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior)
-        return self._plan(*args)
+        t0 = time.perf_counter()
+        plan = self._plan(*args)
+        safe = self.safety.certify(args[0], args[1], plan.headings, args[2], proposed_positions=plan.positions)
+        return replace(plan, positions=safe.positions, headings=safe.headings, safety_changed=safe.changed, unsafe=safe.unsafe,
+                       solve_time=time.perf_counter() - t0)
+
+    @property
+    def safety(self) -> SafetyLayer:
+        """The safety layer of this planner's scenario (built on first use)."""
+        if self._safety is None:
+            self._safety = SafetyLayer(self.scenario, keep_out_margin=self.keep_out_margin)
+        return self._safety
 
     # The simulation calls this with inputs it has already validated.
     def _kernel(self, team_sensors) -> BufferedFunction:

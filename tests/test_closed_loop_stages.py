@@ -23,6 +23,7 @@ from planner.closed_loop.recorder import Recorder, info_stats
 from planner.closed_loop.state import LoopState, TeamState
 from planner.scenario.events import GpsNoise, MeasurementOutlier, SensorDropout, UavLost
 from planner.scenario.layout import layout_of
+from planner.steering.safety import SafetyLayer
 
 
 @pytest.fixture(autouse=True)
@@ -39,7 +40,7 @@ def _loop(scenario, planner=None):
     loop = LoopState(
         scenario=scenario, positions=np.array(scenario.uav_positions), headings=np.array(scenario.uav_headings),
         active=np.ones(layout.n_uavs, dtype=bool), teams=teams, planner=planner, template=planner,
-        plan_teams=np.arange(layout.n_teams), plan_uavs=np.arange(layout.n_uavs),
+        plan_teams=np.arange(layout.n_teams), plan_uavs=np.arange(layout.n_uavs), safety=SafetyLayer(scenario),
     )
     return loop, layout
 
@@ -214,8 +215,8 @@ def test_planning_moves_every_planned_uav_one_step_within_the_turn_limit():
     turn = np.angle(np.exp(1j * (step.headings - loop.headings)))
     assert np.all(np.abs(turn) <= layout.max_turn + 1e-12)
     direct = MyopicPlanner(scenario).plan(loop.positions, loop.headings, loop.estimates, ("SC",) * 3)
-    np.testing.assert_array_equal(step.positions, direct.positions)
-    assert stages.certify(step, loop, _no_faults(loop)) is step  # the place of the safety layer
+    np.testing.assert_array_equal(step.positions, direct.positions)  # far from everything: the layer keeps the step
+    assert stages.certify(step, loop, _no_faults(loop)) is step and not step.unsafe.any()
 
 
 def test_teams_that_cannot_localize_loiter_at_the_turn_limit():

@@ -48,7 +48,9 @@ def test_recorded_run_is_reproduced(path):
     scenario, kwargs, want, meta = record.load(path)
     result = record.run(scenario, kwargs)
     got = record.arrays_of(result)
-    assert set(got) == set(want), set(got) ^ set(want)
+    # Fields added since the recording (the safety layer's "unsafe") are not compared.
+    assert set(want) <= set(got), set(want) - set(got)
+    assert set(got) - set(want) <= {"unsafe"}, set(got) - set(want)
     exact = kwargs["mode"] == "myopic"
     for name in sorted(want):
         _same(name, got[name], want[name], exact)

@@ -49,9 +49,9 @@ def test_min_separation_is_a_hard_constraint():
     """Without a hard constraint the myopic steering lets these UAVs pass within 100 m; the horizon does not."""
     a = Team(emitter=[-40000.0, 0], initial_guess=[-40001.0, 0], uav_positions=[[600.0, 0], [600.0, 1500], [600.0, -1500]], sensors=("SC",) * 3, beta=5, hard_radius=5000)
     b = Team(emitter=[40000.0, 0], initial_guess=[40001.0, 0], uav_positions=[[-600.0, 0.5], [-600.0, 1500.5], [-600.0, -1499.5]], sensors=("SC",) * 3, beta=5, hard_radius=5000)
-    sc = Scenario(teams=(a, b), threats=(), noise=PAPER_NOISE)
+    sc = Scenario(teams=(a, b), threats=(), noise=PAPER_NOISE, min_separation=0.0)  # no safety layer in the myopic run
     my = simulate(sc, steps=40, seed=0).positions
-    hz = simulate(sc, steps=40, seed=0, mode="horizon", horizon=12).positions
+    hz = simulate(sc, steps=40, seed=0, planner=RecedingHorizonPlanner(sc, horizon=12, min_separation=100.0)).positions
     cross = lambda P: np.linalg.norm(P[:, :3, None] - P[:, None, 3:], axis=-1).min()  # noqa: E731
     assert cross(my) < 100.0
     assert cross(hz) >= 100.0 * (1 - 1e-4)

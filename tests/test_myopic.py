@@ -86,7 +86,8 @@ def _head_on(paper_noise, clearance):
 
     a = Team(emitter=[-40000.0, 0], initial_guess=[-40001.0, 0], uav_positions=[[1000.0, 0], [1000.0, 1500], [1000.0, -1500]], sensors=("SC",) * 3, beta=5, hard_radius=5000)
     b = Team(emitter=[40000.0, 0], initial_guess=[40001.0, 0], uav_positions=[[-1000.0, 0.5], [-1000.0, 1500.5], [-1000.0, -1499.5]], sensors=("SC",) * 3, beta=5, hard_radius=5000)
-    P = simulate(Scenario(teams=(a, b), threats=(), noise=paper_noise, clearance=clearance), steps=120, seed=0).positions
+    # the paper's soft factor alone (min_separation = 0): the safety layer would keep 100 m
+    P = simulate(Scenario(teams=(a, b), threats=(), noise=paper_noise, clearance=clearance, min_separation=0.0), steps=120, seed=0).positions
     return np.linalg.norm(P[:, :3, None] - P[:, None, 3:], axis=-1).min()
 
 

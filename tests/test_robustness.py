@@ -211,7 +211,7 @@ def test_uavs_collinear_with_the_emitter_fly_on_hold_headings_and_say_singular()
 @pytest.mark.parametrize("sensors", [("AOA",) * 3, ("TDOA",) * 3, ("SC",) * 3, ("SC", "SC", "AOA")])
 def test_all_uavs_at_one_point(sensors):
     P = np.tile([[7000.0, 100.0]], (3, 1))
-    planner = MyopicPlanner(close_scenario(sensors))
+    planner = MyopicPlanner(close_scenario(sensors).replace(min_separation=0.0))  # the planner's own handling, no safety layer
     plan = planner.plan(P, [0.1, 0.2, 0.3], [[0.0, 0.0]], list(sensors))
     assert plan.singular.all()
     assert np.all(np.isfinite(plan.positions)) and np.all(np.isfinite(plan.headings))
@@ -281,7 +281,7 @@ def test_closed_loop_and_figures_at_the_extremes(distance, speed, sigma):
              sensors=sensors, beta=5, hard_radius=0.3 * distance)
         for i, sensors in enumerate((("SC", "SC", "AOA"), "dynamic"))
     )
-    s = Scenario(teams=teams, threats=(), noise=noise, speed=speed, turn_rate_deg=10.0)
+    s = Scenario(teams=teams, threats=(), noise=noise, speed=speed, turn_rate_deg=10.0, min_separation=0.0)  # UAVs metres apart at 10 m
     r = simulate(s, steps=40, seed=3)
     for name in ("positions", "headings", "estimates", "squared_error"):
         assert np.all(np.isfinite(getattr(r, name))), name

@@ -684,7 +684,7 @@ def test_to_dict_is_plain_base_units(examples):
     assert team["uav_positions"][0] == [35000.0, 19000.0] and team["sensors"] == ["SC", "SC", "AOA"]
     assert d["noise"]["sigma_aoa"] == pytest.approx(2 * math.pi * 1e-5 / 180)
     assert d["threats"][2] == {"center": [14000.0, 4000.0], "kappa": 2000.0}
-    assert set(d) == {"name", "description", "speed", "dt", "turn_rate_deg", "clearance", "information", "noise", "teams", "threats"}
+    assert set(d) == {"name", "description", "speed", "dt", "turn_rate_deg", "clearance", "information", "min_separation", "noise", "teams", "threats"}
     assert not any(k.endswith(("_km", "_deg")) for k in team) and "turn_rate_deg" in d
     with pytest.raises(TypeError, match="scenario must be a Scenario"):
         scenario_to_dict({"teams": []})

@@ -86,12 +86,22 @@ def runs():
 
 
 def run(scenario, kwargs):
-    """Replay one recorded run (what the test calls)."""
+    """Replay one recorded run (what the test calls), in paper mode.
+
+    The runs were recorded before the safety layer existed: the scenario is replayed with
+    ``min_separation = 0`` (the paper's soft factor alone), and the horizon planner with the
+    hard 100 m node separation it always had then.
+    """
+    import dataclasses
+
     kwargs = dict(kwargs)
+    if "min_separation" in {f.name for f in dataclasses.fields(scenario)}:
+        scenario = dataclasses.replace(scenario, min_separation=0.0)
     if kwargs.get("mode") == "horizon":
         from planner import RecedingHorizonPlanner
 
-        kwargs["planner"] = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options=IPOPT)
+        options = {"min_separation": 100.0} if hasattr(scenario, "min_separation") else {}
+        kwargs["planner"] = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options=IPOPT, **options)
     return simulate(scenario, **kwargs)
 
 

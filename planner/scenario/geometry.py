@@ -45,28 +45,34 @@ def _cross(ax, ay, bx, by):
     return ax * by - ay * bx
 
 
-def segments_intersect(P0, P1, A, B) -> np.ndarray:
-    """Whether segments ``P0-P1`` (n, 2) and ``A-B`` (m, 2) touch or cross: ``(n, m)`` bool."""
-    P0, P1, A, B = (np.asarray(x, dtype=float) for x in (P0, P1, A, B))
+def _proper_crossings(P0, P1, A, B) -> np.ndarray:
+    """``(n, m)``: segments P0-P1 and A-B cross at a point interior to both (strict orientations)."""
     d = P1 - P0
     e = B - A
-    # orientations of A and B relative to each segment P, and of P0, P1 relative to each edge
     o1 = _cross(d[:, None, 0], d[:, None, 1], A[None, :, 0] - P0[:, None, 0], A[None, :, 1] - P0[:, None, 1])
     o2 = _cross(d[:, None, 0], d[:, None, 1], B[None, :, 0] - P0[:, None, 0], B[None, :, 1] - P0[:, None, 1])
     o3 = _cross(e[None, :, 0], e[None, :, 1], P0[:, None, 0] - A[None, :, 0], P0[:, None, 1] - A[None, :, 1])
     o4 = _cross(e[None, :, 0], e[None, :, 1], P1[:, None, 0] - A[None, :, 0], P1[:, None, 1] - A[None, :, 1])
     scale = (np.hypot(d[:, None, 0], d[:, None, 1]) + np.hypot(e[None, :, 0], e[None, :, 1]) + 1.0) ** 2 * _EPS
-    proper = ((o1 > scale) & (o2 < -scale) | (o1 < -scale) & (o2 > scale)) & ((o3 > scale) & (o4 < -scale) | (o3 < -scale) & (o4 > scale))
+    return ((o1 > scale) & (o2 < -scale) | (o1 < -scale) & (o2 > scale)) & ((o3 > scale) & (o4 < -scale) | (o3 < -scale) & (o4 > scale))
+
+
+def _endpoint_distances(P0, P1, A, B) -> np.ndarray:
+    """``(n, m)``: the least distance from an end of one segment to the other segment."""
+    n, m = P0.shape[0], A.shape[0]
+    ends = point_segment_distance(np.concatenate([P0, P1]), A, B)
+    edge_ends = point_segment_distance(np.concatenate([A, B]), P0, P1).T
+    return np.minimum(np.minimum(ends[:n], ends[n:]), np.minimum(edge_ends[:, :m], edge_ends[:, m:]))
+
+
+def segments_intersect(P0, P1, A, B) -> np.ndarray:
+    """Whether segments ``P0-P1`` (n, 2) and ``A-B`` (m, 2) touch or cross: ``(n, m)`` bool."""
+    P0, P1, A, B = (np.asarray(x, dtype=float) for x in (P0, P1, A, B))
+    proper = _proper_crossings(P0, P1, A, B)
     if proper.all():
         return proper
     # touching or collinear cases: an endpoint of one segment lies on the other
-    near = point_segment_distance(np.concatenate([P0, P1]), A, B)
-    n = P0.shape[0]
-    touch = (near[:n] <= 1e-9) | (near[n:] <= 1e-9)
-    near2 = point_segment_distance(np.concatenate([A, B]), P0, P1).T
-    m = A.shape[0]
-    touch |= (near2[:, :m] <= 1e-9) | (near2[:, m:] <= 1e-9)
-    return proper | touch
+    return proper | (_endpoint_distances(P0, P1, A, B) <= 1e-9)
 
 
 def point_segment_distance(P, A, B) -> np.ndarray:
@@ -82,19 +88,19 @@ def point_segment_distance(P, A, B) -> np.ndarray:
 
 def segment_segment_distance(P0, P1, A, B) -> np.ndarray:
     """Distance between segments ``P0-P1`` (n, 2) and edges ``A-B`` (m, 2): ``(n, m)`` (0 where they touch)."""
-    P0, P1 = np.asarray(P0, dtype=float), np.asarray(P1, dtype=float)
-    n = P0.shape[0]
-    ends = point_segment_distance(np.concatenate([P0, P1]), A, B)
-    edge_ends = point_segment_distance(np.concatenate([np.asarray(A, float), np.asarray(B, float)]), P0, P1).T
-    m = np.asarray(A).shape[0]
-    dist = np.minimum(np.minimum(ends[:n], ends[n:]), np.minimum(edge_ends[:, :m], edge_ends[:, m:]))
-    return np.where(segments_intersect(P0, P1, A, B), 0.0, dist)
+    P0, P1, A, B = (np.asarray(x, dtype=float) for x in (P0, P1, A, B))
+    # Two segments that do not cross are closest at an end of one of them.
+    dist = _endpoint_distances(P0, P1, A, B)
+    return np.where(_proper_crossings(P0, P1, A, B) | (dist <= 1e-9), 0.0, dist)
 
 
-def points_in_polygon(P, vertices) -> np.ndarray:
-    """Even-odd rule: which points ``P`` (n, 2) lie inside the polygon; ``(n,)`` bool."""
+def points_in_polygon(P, vertices, edges=None) -> np.ndarray:
+    """Even-odd rule: which points ``P`` (n, 2) lie inside the polygon; ``(n,)`` bool.
+
+    ``edges``: the polygon's :func:`polygon_edges`, when the caller keeps them.
+    """
     P = np.asarray(P, dtype=float)
-    A, B = polygon_edges(vertices)
+    A, B = polygon_edges(vertices) if edges is None else edges
     px, py = P[:, None, 0], P[:, None, 1]
     ax, ay, bx, by = A[None, :, 0], A[None, :, 1], B[None, :, 0], B[None, :, 1]
     straddle = (ay > py) != (by > py)
@@ -104,14 +110,14 @@ def points_in_polygon(P, vertices) -> np.ndarray:
     return crossings % 2 == 1
 
 
-def signed_distance(P, vertices) -> np.ndarray:
+def signed_distance(P, vertices, edges=None) -> np.ndarray:
     """Signed distance of points ``P`` (n, 2) to the polygon boundary: negative inside, m."""
-    A, B = polygon_edges(vertices)
-    d = point_segment_distance(P, A, B).min(axis=1)
-    return np.where(points_in_polygon(P, vertices), -d, d)
+    edges = polygon_edges(vertices) if edges is None else edges
+    d = point_segment_distance(P, *edges).min(axis=1)
+    return np.where(points_in_polygon(P, vertices, edges), -d, d)
 
 
-def segment_clearance(P0, P1, vertices) -> np.ndarray:
+def segment_clearance(P0, P1, vertices, edges=None) -> np.ndarray:
     """Clearance of segments ``P0-P1`` (n, 2) from the polygon's interior, m: ``(n,)``.
 
     The distance from the segment to the polygon where the whole segment lies outside;
@@ -119,10 +125,10 @@ def segment_clearance(P0, P1, vertices) -> np.ndarray:
     least a millimetre), so that a crossing always counts as negative.
     """
     P0, P1 = np.asarray(P0, dtype=float), np.asarray(P1, dtype=float)
-    A, B = polygon_edges(vertices)
-    gap = segment_segment_distance(P0, P1, A, B).min(axis=1)
+    edges = polygon_edges(vertices) if edges is None else edges
+    gap = segment_segment_distance(P0, P1, *edges).min(axis=1)
     mid = 0.5 * (P0 + P1)
-    sd = np.stack([signed_distance(P0, vertices), signed_distance(P1, vertices), signed_distance(mid, vertices)])
+    sd = np.stack([signed_distance(P0, vertices, edges), signed_distance(P1, vertices, edges), signed_distance(mid, vertices, edges)])
     inside_any = (sd < 0).any(axis=0)
     crosses = (gap <= 0.0) | inside_any
     depth = np.minimum(sd.min(axis=0), -1e-3)

@@ -72,7 +72,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenario.geometry import point_segment_distance, points_in_polygon, polygon_edges, segment_clearance, segment_segment_distance, signed_distance
+from ..scenario.geometry import point_segment_distance, polygon_edges, segment_segment_distance, signed_distance
 from ..scenario.layout import layout_of
 from .kinematics import turn_radius, wrap_angle
 
@@ -207,6 +207,32 @@ class _Near:
         return self.keep_out | self.area | self.threats.any(axis=1) | np.array([bool(z) for z in self.zones])
 
 
+@dataclass
+class _Static:
+    """Clearances of candidate steps from static obstacles, unbuffered: keep-out apart from the rest.
+
+    ``chord``: over the step; ``end``: at its end; ``disk``: of each loiter disk (n, 2) of
+    the state it leads to. A tier subtracts its buffers (:meth:`slacks`).
+    """
+
+    chord_ko: np.ndarray
+    chord_static: np.ndarray
+    end_ko: np.ndarray
+    end_static: np.ndarray
+    disk_ko: np.ndarray
+    disk_static: np.ndarray
+
+    @classmethod
+    def clear(cls, n: int) -> "_Static":
+        inf1, inf2 = np.full(n, np.inf), np.full((n, 2), np.inf)
+        return cls(inf1, inf1, inf1, inf1, inf2, inf2)
+
+    def slacks(self, u: int, tier: "_Tier") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        b = tier.static[u]
+        return (np.minimum(self.chord_ko, self.chord_static - b), np.minimum(self.end_ko, self.end_static - b),
+                np.minimum(self.disk_ko - tier.keep_out, self.disk_static - b))
+
+
 @dataclass(frozen=True, eq=False)
 class SafeStep:
     """A certified step of every UAV.
@@ -253,6 +279,7 @@ class SafetyLayer:
         self.keep_out_margin = self.L if keep_out_margin is None else float(keep_out_margin)
         self.enforcing = bool(scenario.guarantees)
         self.zones = [z.vertices for z in scenario.no_fly_zones]
+        self._zone_edges = [polygon_edges(z) for z in self.zones]
         self.zone_names = [z.label(i) for i, z in enumerate(scenario.no_fly_zones)]
         self._zone_hull = [(z.mean(axis=0), float(np.max(np.linalg.norm(z - z.mean(axis=0), axis=1)))) for z in self.zones]
         hard = [t for t in scenario.threats if t.hard_radius]
@@ -267,6 +294,10 @@ class SafetyLayer:
         self._sides: np.ndarray | None = None
         self._sides_state: tuple[np.ndarray, np.ndarray] | None = None
         self._cache: tuple | None = None  # (positions, estimates, budget) of the last distance check
+        self._ones: np.ndarray | None = None
+        self._plain_tiers: tuple | None = None
+        self._empty: _Near | None = None
+        self._false: np.ndarray | None = None
         self.warned = False
 
     def reset(self) -> None:
@@ -299,6 +330,10 @@ class SafetyLayer:
         """
         P, H, Psi, S, act, P1 = self._inputs(positions, headings, proposed, estimates, active, proposed_positions)
         U = P.shape[0]
+        if self.enforcing and gps_sigma is None and self._quick_far(P, S, act):
+            # Nothing within a step's reach (the common case): the proposal stands as it is.
+            self._sides = None
+            return SafeStep(P1, Psi, self._no(U), self._no(U), True)
         unsafe = np.zeros(U, dtype=bool)
         if not self.enforcing:
             # Paper mode: the planners' keep-out rule alone; the step is only checked.
@@ -306,11 +341,10 @@ class SafetyLayer:
             return SafeStep(P1, Psi, np.zeros(U, dtype=bool), unsafe, not unsafe.any())
         tiers = self._tiers(U, gps_sigma)
         near = self._near(P, S, act, tiers[0])
-        for tier in tiers:  # with the buffers; else at the exact limits
-            ok, sides = self._admissible(P, H, P1, Psi, S, act, near, tier)
-            if ok:
-                self._commit(sides, P1, Psi)
-                return SafeStep(P1, Psi, np.zeros(U, dtype=bool), unsafe, True)
+        ok, sides = self._admissible(P, H, P1, Psi, S, act, near, tiers)  # with the buffers, else at the exact limits
+        if ok:
+            self._commit(sides, P1, Psi)
+            return SafeStep(P1, Psi, np.zeros(U, dtype=bool), unsafe, True)
         return self._repair(P, H, Psi, S, act, near, tiers, P1)
 
     def admissible(self, positions, headings, proposed, estimates, active=None, gps_sigma=None, proposed_positions=None) -> bool:
@@ -323,13 +357,10 @@ class SafetyLayer:
         if not self.enforcing:
             return not self._keep_out_fails(P[act], P1[act], Psi[act], S, np.flatnonzero(act)).any()
         tiers = self._tiers(P.shape[0], gps_sigma)
-        near = self._near(P, S, act, tiers[0])
-        for tier in tiers:
-            ok, sides = self._admissible(P, H, P1, Psi, S, act, near, tier)
-            if ok:
-                self._commit(sides, P1, Psi)
-                return True
-        return False
+        ok, sides = self._admissible(P, H, P1, Psi, S, act, self._near(P, S, act, tiers[0]), tiers)
+        if ok:
+            self._commit(sides, P1, Psi)
+        return ok
 
     # ------------------------------------------------------------------ checks
 
@@ -337,21 +368,36 @@ class SafetyLayer:
         P = np.asarray(positions, dtype=float)
         H = np.asarray(headings, dtype=float)
         # Within the turn limit (the planners' headings are; a heading beyond it is clipped).
-        Psi = np.array(proposed, dtype=float)
+        Psi = np.asarray(proposed, dtype=float)
         turn = wrap_angle(Psi - H)
         beyond = np.abs(turn) > self.phi + 1e-12
-        Psi[beyond] = H[beyond] + np.clip(turn[beyond], -self.phi, self.phi)
+        if beyond.any():
+            Psi = Psi.copy()
+            Psi[beyond] = H[beyond] + np.clip(turn[beyond], -self.phi, self.phi)
         S = np.asarray(estimates, dtype=float)
-        act = np.ones(P.shape[0], dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        P1 = P + self.L * np.stack([np.cos(Psi), np.sin(Psi)], axis=1)
-        if proposed_positions is not None:
-            P1 = np.where(beyond[:, None], P1, np.asarray(proposed_positions, dtype=float))
+        act = self._all_active(P.shape[0]) if active is None else np.asarray(active, dtype=bool)
+        if proposed_positions is None or beyond.any():
+            P1 = P + self.L * np.stack([np.cos(Psi), np.sin(Psi)], axis=1)
+            if proposed_positions is not None:
+                P1 = np.where(beyond[:, None], P1, np.asarray(proposed_positions, dtype=float))
+        else:
+            P1 = np.asarray(proposed_positions, dtype=float)
         return P, H, Psi, S, act, P1
 
+    def _all_active(self, U: int) -> np.ndarray:
+        if self._ones is None or self._ones.shape[0] != U:
+            self._ones = np.ones(U, dtype=bool)
+        return self._ones
+
     def _tiers(self, U: int, gps_sigma) -> tuple[_Tier, _Tier]:
+        if gps_sigma is None and self._plain_tiers is not None and self._plain_tiers[0].static.shape[0] == U:
+            return self._plain_tiers
         noise = np.zeros(U) if gps_sigma is None else GPS_SIGMAS * np.asarray(gps_sigma, dtype=float)
         first = _Tier(static=BUFFER + noise, pair=0.5 * BUFFER + noise, keep_out=self.keep_out_margin)
-        return first, _Tier(static=np.zeros(U), pair=np.zeros(U), keep_out=0.0)
+        tiers = (first, _Tier(static=np.zeros(U), pair=np.zeros(U), keep_out=0.0))
+        if gps_sigma is None:
+            self._plain_tiers = tiers
+        return tiers
 
     def _team(self, u: int) -> int:
         return int(self.layout.team_of_uav[u])
@@ -368,114 +414,115 @@ class SafetyLayer:
         U = P.shape[0]
         lay = self.layout
         team = lay.team_of_uav
-        near = _Near.empty(U, self.threat_radii.size)
         idx = np.flatnonzero(act)
         reach = self.static_reach + tier.static
         cache = self._cache
-        if cache is not None and cache[0].shape == P.shape and not np.any(tier.static - BUFFER):
-            P_ref, S_ref, budget = cache  # S_ref: (U, 2), each UAV's team estimate when it was checked
+        plain = not np.any(tier.static - BUFFER)  # no GPS widening: the cache applies
+        if cache is not None and plain and cache[0].shape == P.shape and np.array_equal(cache[4], act):
+            P_ref, S_ref, budget, pair_budget = cache[:4]  # S_ref: (U, 2), each UAV's team estimate when checked
             moved = np.hypot(*(P - P_ref).T) + np.hypot(*(S[team] - S_ref).T)
-            stale = idx[moved[idx] >= budget[idx]]
-        else:
-            P_ref, S_ref, budget = P.copy(), S[team].copy(), np.zeros(U)
-            stale = idx
-        if stale.size:
-            ko = np.hypot(*(P[stale] - S[team[stale]]).T) - lay.hard_radii[team[stale]] - self.keep_out_margin - reach[stale]
-            near.keep_out[stale] = ko < 0
+            if np.all(moved < budget) and 2.0 * moved.max() < pair_budget:
+                return self._nothing_near(U)
+        near = _Near.empty(U, self.threat_radii.size)
+        budget = np.full(U, np.inf)  # lost UAVs never need a check
+        if idx.size:
+            ko = np.hypot(*(P[idx] - S[team[idx]]).T) - lay.hard_radii[team[idx]] - self.keep_out_margin - reach[idx]
+            near.keep_out[idx] = ko < 0
             clear = ko
             for z, ((centre, radius), Z) in enumerate(zip(self._zone_hull, self.zones)):
-                gap = np.hypot(*(P[stale] - centre).T) - radius - reach[stale]
+                gap = np.hypot(*(P[idx] - centre).T) - radius - reach[idx]
                 close = gap < 0
                 if close.any():
-                    gap[close] = signed_distance(P[stale[close]], Z) - reach[stale[close]]
-                for u in stale[gap < 0]:
+                    gap[close] = signed_distance(P[idx[close]], Z, self._zone_edges[z]) - reach[idx[close]]
+                for u in idx[gap < 0]:
                     near.zones[u].append(z)
                 clear = np.minimum(clear, gap)
             if self.threat_radii.size:
-                d = np.hypot(*(P[stale, None, :] - self.threat_centers[None]).transpose(2, 0, 1)) - self.threat_radii[None] - reach[stale, None]
-                near.threats[stale] = d < 0
+                d = np.hypot(*(P[idx, None, :] - self.threat_centers[None]).transpose(2, 0, 1)) - self.threat_radii[None] - reach[idx, None]
+                near.threats[idx] = d < 0
                 clear = np.minimum(clear, d.min(axis=1))
             if self.area is not None:
-                d = -signed_distance(P[stale], self.area) - reach[stale]
-                near.area[stale] = d < 0
+                d = -signed_distance(P[idx], self.area, self._area_edges) - reach[idx]
+                near.area[idx] = d < 0
                 clear = np.minimum(clear, d)
-            P_ref[stale], S_ref[stale], budget[stale] = P[stale], S[team[stale]], np.maximum(clear, 0.0)
-            self._cache = (P_ref, S_ref, budget)
+            budget[idx] = np.maximum(clear, 0.0)
+        pair_budget = np.inf
         if self.s > 0 and idx.size > 1:
             D = np.hypot(*(P[idx, None, :] - P[None, idx, :]).transpose(2, 0, 1))
-            limit = self.pair_reach + tier.pair[idx][:, None] + tier.pair[idx][None, :]
-            a, b = np.nonzero(np.triu(D < limit, 1))
+            gap = D - (self.pair_reach + tier.pair[idx][:, None] + tier.pair[idx][None, :])
+            a, b = np.nonzero(np.triu(gap < 0, 1))
             near.pairs = [(int(idx[i]), int(idx[j])) for i, j in zip(a, b)]
+            # Pairs stay out of reach until two UAVs together have moved their smallest gap.
+            pair_budget = 0.0 if near.pairs else float(gap[np.triu_indices(idx.size, 1)].min())
+        if plain:
+            self._cache = (P.copy(), S[team].copy(), budget, pair_budget, act if act is self._ones else act.copy())
         return near
 
-    def _chord_slack(self, u: int, p0, P1, S, tier: _Tier, near: "_Near") -> np.ndarray:
-        """(n,) how far chords from ``p0`` (2,) to ``P1`` (n, 2) of UAV ``u`` clear its near static obstacles, m (< 0: violated).
+    def _quick_far(self, P, S, act) -> bool:
+        """Whether, by the distance cache alone, nothing is within reach (few array operations)."""
+        cache = self._cache
+        if cache is None or cache[0].shape != P.shape or (act is not cache[4] and not np.array_equal(act, cache[4])):
+            return False
+        d = P - cache[0]
+        e = S[self.layout.team_of_uav] - cache[1]
+        moved = np.sqrt(np.einsum("ij,ij->i", d, d)) + np.sqrt(np.einsum("ij,ij->i", e, e))
+        return bool((moved < cache[2]).all()) and 2.0 * float(moved.max()) < cache[3]
 
-        Where the start is farther from an obstacle than a step plus the buffer, no chord
-        can reach it: that distance less a step is returned (a lower bound), and the exact
-        chord test is left out.
+    def _no(self, U: int) -> np.ndarray:
+        """A read-only all-False (U,) array (shared: nothing changed, nothing unsafe)."""
+        if self._false is None or self._false.shape[0] != U:
+            self._false = np.zeros(U, dtype=bool)
+            self._false.setflags(write=False)
+        return self._false
+
+    def _nothing_near(self, U: int) -> "_Near":
+        if self._empty is None or self._empty.keep_out.shape[0] != U:
+            self._empty = _Near.empty(U, self.threat_radii.size)
+        return self._empty
+
+    def _static(self, u: int, p0, P1, C, S, near: "_Near") -> "_Static":
+        """UAV ``u``'s clearances from its near static obstacles, before any buffer, m (< 0: violated).
+
+        For candidate chords from ``p0`` (2,) to ``P1`` (n, 2), their ends, and loiter disks
+        centred at ``C`` (n, 2, 2). Where the start is farther from an obstacle than a step,
+        no chord can reach it and that distance less a step (a lower bound) stands for the
+        exact chord test.
         """
         team = self._team(u)
         n = P1.shape[0]
-        P0 = np.broadcast_to(p0, (n, 2))
-        slack = np.full(n, np.inf)
-        if near.keep_out[u]:
-            slack = point_segment_distance(S[team][None], P0, P1)[0] - self.layout.hard_radii[team]
-        b = tier.static[u]
-        for z in near.zones[u]:
-            start = float(signed_distance(p0[None], self.zones[z])[0]) - self.L - b
-            slack = np.minimum(slack, start if start >= 0 else segment_clearance(P0, P1, self.zones[z]) - b)
-        if near.threats[u].any():
-            sel = near.threats[u]
-            d = point_segment_distance(self.threat_centers[sel], P0, P1) - self.threat_radii[sel][:, None]
-            slack = np.minimum(slack, d.min(axis=0) - b)
-        if near.area[u]:
-            start = -float(signed_distance(p0[None], self.area)[0]) - self.L - b
-            if start >= 0:
-                slack = np.minimum(slack, start)
-            else:
-                A, B = self._area_edges
-                gap = segment_segment_distance(P0, P1, A, B).min(axis=1)
-                inside = points_in_polygon(P0, self.area) & points_in_polygon(P1, self.area)
-                out = np.minimum(signed_distance(P0, self.area), signed_distance(P1, self.area))
-                slack = np.minimum(slack, np.where(inside & (gap > 0), gap, -np.maximum(-out, 1e-3)) - b)
-        return slack
-
-    def _point_slack(self, u: int, P1, S, tier: _Tier, near: "_Near") -> np.ndarray:
-        """(n,) how far points ``P1`` clear UAV ``u``'s near static obstacles, m (< 0: inside one)."""
-        team = self._team(u)
-        slack = np.full(P1.shape[0], np.inf)
-        if near.keep_out[u]:
-            slack = np.hypot(*(P1 - S[team]).T) - self.layout.hard_radii[team]
-        b = tier.static[u]
-        for z in near.zones[u]:
-            slack = np.minimum(slack, signed_distance(P1, self.zones[z]) - b)
-        if near.threats[u].any():
-            sel = near.threats[u]
-            d = np.hypot(*(P1[:, None, :] - self.threat_centers[sel][None]).transpose(2, 0, 1)) - self.threat_radii[sel][None]
-            slack = np.minimum(slack, d.min(axis=1) - b)
-        if near.area[u]:
-            slack = np.minimum(slack, -signed_distance(P1, self.area) - b)
-        return slack
-
-    def _disk_slack(self, u: int, C, S, tier: _Tier, near: "_Near") -> np.ndarray:
-        """(...) how far loiter disks centred at ``C`` (..., 2) clear UAV ``u``'s near static obstacles, m."""
-        team = self._team(u)
-        shape = C.shape[:-1]
+        out = _Static.clear(n)
         flat = C.reshape(-1, 2)
-        slack = np.full(flat.shape[0], np.inf)
         if near.keep_out[u]:
-            slack = np.hypot(*(flat - S[team]).T) - (self.layout.hard_radii[team] + tier.keep_out + self.R)
-        b = tier.static[u]
-        for z in near.zones[u]:
-            slack = np.minimum(slack, signed_distance(flat, self.zones[z]) - self.R - b)
+            d = self.layout.hard_radii[team]
+            P0 = np.broadcast_to(p0, (n, 2))
+            out.chord_ko = point_segment_distance(S[team][None], P0, P1)[0] - d
+            out.end_ko = np.hypot(*(P1 - S[team]).T) - d
+            out.disk_ko = (np.hypot(*(flat - S[team]).T) - (d + self.R)).reshape(n, 2)
+        static = [(self.zones[z], self._zone_edges[z], 1.0) for z in near.zones[u]]
+        if near.area[u]:
+            static.append((self.area, self._area_edges, -1.0))  # inside is where to be
+        for V, edges, sign in static:
+            start = sign * float(signed_distance(p0[None], V, edges)[0])
+            end = sign * signed_distance(P1, V, edges)
+            if start - self.L >= 0:
+                chord = np.full(n, start - self.L)
+            else:
+                gap = segment_segment_distance(np.broadcast_to(p0, (n, 2)), P1, *edges).min(axis=1)
+                crosses = (gap <= 0.0) | (start < 0) | (end < 0)
+                chord = np.where(crosses, np.minimum(np.minimum(start, end), -1e-3), gap)
+            out.chord_static = np.minimum(out.chord_static, chord)
+            out.end_static = np.minimum(out.end_static, end)
+            disk = sign * signed_distance(flat, V, edges) - self.R
+            out.disk_static = np.minimum(out.disk_static, disk.reshape(n, 2))
         if near.threats[u].any():
             sel = near.threats[u]
-            d = np.hypot(*(flat[:, None, :] - self.threat_centers[sel][None]).transpose(2, 0, 1)) - self.threat_radii[sel][None]
-            slack = np.minimum(slack, d.min(axis=1) - self.R - b)
-        if near.area[u]:
-            slack = np.minimum(slack, -signed_distance(flat, self.area) - self.R - b)
-        return slack.reshape(shape)
+            centres, radii = self.threat_centers[sel], self.threat_radii[sel]
+            P0 = np.broadcast_to(p0, (n, 2))
+            out.chord_static = np.minimum(out.chord_static, (point_segment_distance(centres, P0, P1) - radii[:, None]).min(axis=0))
+            out.end_static = np.minimum(out.end_static, (np.hypot(*(P1[:, None, :] - centres[None]).transpose(2, 0, 1)) - radii[None]).min(axis=1))
+            d = np.hypot(*(flat[:, None, :] - centres[None]).transpose(2, 0, 1)) - radii[None] - self.R
+            out.disk_static = np.minimum(out.disk_static, d.min(axis=1).reshape(n, 2))
+        return out
 
     def _keep_out_fails(self, P0, P1, Psi, S, uavs) -> np.ndarray:
         """Paper mode: chords into a keep-out circle, or states with no clear loiter disk (no margin)."""
@@ -488,27 +535,39 @@ class SafetyLayer:
         chord = np.hypot(*(P0 + t[:, None] * e - S[teams]).T) - d
         return (disk < 0) | (chord < 0)
 
-    def _admissible(self, P, H, P1, Psi, S, act, near, tier: _Tier):
-        """Whether the joint step is admissible; the sides that make its new state safe."""
+    def _admissible(self, P, H, P1, Psi, S, act, near, tiers) -> tuple[bool, np.ndarray | None]:
+        """Whether the joint step is admissible (by the first of ``tiers`` it meets); the sides that make its new state safe."""
         static_near, pairs = near.static, near.pairs
         U = P.shape[0]
-        allowed = np.ones((U, 2), dtype=bool)
+        check = np.flatnonzero(static_near & act)
+        if not check.size and not pairs:
+            return True, np.zeros(U, dtype=int)  # nothing within reach: any step, either side
         centres, offsets = turn_centres(P1, Psi, self.R, self.phi)
-        for u in np.flatnonzero(static_near & act):
-            if self._chord_slack(u, P[u], P1[u : u + 1], S, tier, near)[0] < 0:
-                return False, None
-            allowed[u] = self._disk_slack(u, centres[u], S, tier, near) >= 0
-            if not allowed[u].any():
-                return False, None
-        forbidden = []
-        for u, v in pairs:
-            s = self.s + tier.pair[u] + tier.pair[v]
-            if chord_separation(P[u], P1[u], P[v], P1[v]) < s:
-                return False, None
-            bounds = pair_bounds(centres[u], offsets[u], centres[v], offsets[v], self.R)
-            forbidden.extend((u, a, v, b) for a in (0, 1) for b in (0, 1) if bounds[a, b] < s)
-        sides = solve_2sat(U, allowed, forbidden) if forbidden else np.argmin(~allowed, axis=1)
-        return sides is not None, sides
+        statics = {u: self._static(u, P[u], P1[u : u + 1], centres[u : u + 1], S, near) for u in check}
+        bounds = {(u, v): pair_bounds(centres[u], offsets[u], centres[v], offsets[v], self.R) for u, v in pairs}
+        chords = {(u, v): chord_separation(P[u], P1[u], P[v], P1[v]) for u, v in pairs}
+        for tier in tiers:
+            allowed = np.ones((U, 2), dtype=bool)
+            ok = True
+            for u, static in statics.items():
+                chord, _, disk = static.slacks(u, tier)
+                allowed[u] = disk[0] >= 0
+                if chord[0] < 0 or not allowed[u].any():
+                    ok = False
+                    break
+            forbidden = []
+            for u, v in pairs if ok else ():
+                s = self.s + tier.pair[u] + tier.pair[v]
+                if chords[(u, v)] < s:
+                    ok = False
+                    break
+                forbidden.extend((u, a, v, b) for a in (0, 1) for b in (0, 1) if bounds[(u, v)][a, b] < s)
+            if not ok:
+                continue
+            sides = solve_2sat(U, allowed, forbidden) if forbidden else np.argmin(~allowed, axis=1)
+            if sides is not None:
+                return True, sides
+        return False, None
 
     # ------------------------------------------------------------------ repair
 
@@ -528,7 +587,8 @@ class SafetyLayer:
             if ok:
                 return sides, True
         centres, _ = turn_centres(P, H, self.R, self.phi)
-        best = np.array([int(np.argmax(self._disk_slack(u, centres[u], S, tiers[1], near))) for u in range(P.shape[0])])
+        best = np.array([int(np.argmax(self._static(u, P[u], P[u : u + 1], centres[u : u + 1], S, near).slacks(u, tiers[1])[2][0]))
+                         for u in range(P.shape[0])])
         return best, False
 
     def _state_sides(self, P, H, S, act, near, tier):
@@ -537,7 +597,7 @@ class SafetyLayer:
         allowed = np.ones((U, 2), dtype=bool)
         centres, offsets = turn_centres(P, H, self.R, self.phi)
         for u in np.flatnonzero(static_near & act):
-            allowed[u] = self._disk_slack(u, centres[u], S, tier, near) >= 0
+            allowed[u] = self._static(u, P[u], P[u : u + 1], centres[u : u + 1], S, near).slacks(u, tier)[2][0] >= 0
         forbidden = []
         for u, v in pairs:
             bounds = pair_bounds(centres[u], offsets[u], centres[v], offsets[v], self.R)
@@ -601,8 +661,9 @@ class SafetyLayer:
                 others.append((v, new_p[v], cv[None], av[None], new_sides[v]))
             else:
                 others.append((v, escape_p[v], esc_c[v][None], esc_a[v][None], sides[v]))
+        static = self._static(u, P[u], P1, centres, S, near) if near.static[u] else _Static.clear(cand.size)
         for tier in tiers:
-            chord, end, side_ok = self._candidate_slacks(u, P, P0, P1, centres, offsets, S, near, others, tier)
+            chord, end, side_ok = self._candidate_slacks(u, P, P0, P1, centres, offsets, static, others, tier)
             worst = side_ok.max(axis=1)
             fine = (chord >= 0) & (worst >= 0)
             if fine.any():
@@ -616,15 +677,9 @@ class SafetyLayer:
         k = int(np.argmax(score))
         return float(cand[k]), int(np.argmax(side_ok[k])), False
 
-    def _candidate_slacks(self, u, P, P0, P1, centres, offsets, S, near, others, tier):
+    def _candidate_slacks(self, u, P, P0, P1, centres, offsets, static: _Static, others, tier):
         """For each candidate chord of UAV ``u``: its clearance over the step, at its end, and per side of its new state."""
-        n = P1.shape[0]
-        if near.static[u]:
-            chord = self._chord_slack(u, P[u], P1, S, tier, near)
-            end = self._point_slack(u, P1, S, tier, near)
-            side_ok = self._disk_slack(u, centres, S, tier, near)
-        else:
-            chord, end, side_ok = np.full(n, np.inf), np.full(n, np.inf), np.full((n, 2), np.inf)
+        chord, end, side_ok = static.slacks(u, tier)
         for v, pv1, cv, av, side_v in others:
             s = self.s + tier.pair[u] + tier.pair[v]
             chord = np.minimum(chord, chord_separation(P0, P1, P[v], pv1) - s)

@@ -160,6 +160,8 @@ def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list
     written = [out / "result.npz", out / "result.json"]
     written.append(_save(plotting.plot_trajectories(result), out / "trajectories.png"))
     written.append(_save(plotting.plot_metrics(result), out / "metrics.png"))
+    if result.scenario is not None:
+        written.append(_save(plotting.plot_safety(result), out / "safety.png"))
     if result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams):
         written.append(_save(plotting.plot_allocation(result), out / "allocation.png"))
     if animate:

@@ -15,9 +15,18 @@ axes. One colour and marker per sensor kind (:data:`SENSOR_STYLE`) and one colou
 """
 
 from .comparison import plot_comparison
-from .geometry import angular_separations, auto_ellipse_scale, closest_approach, cumulative_fim, error_ellipse
+from .geometry import (
+    angular_separations,
+    auto_ellipse_scale,
+    boundary_clearance_series,
+    closest_approach,
+    cumulative_fim,
+    error_ellipse,
+    separation_series,
+)
 from .maps import animate_trajectories, plot_trajectories
 from .montecarlo import plot_montecarlo
+from .safety import plot_safety
 from .series import METRICS, plot_allocation, plot_metrics
 from .style import SENSOR_STYLE, TEAM_COLORS, save_figure, team_color
 
@@ -30,6 +39,9 @@ __all__ = [
     "plot_allocation",
     "plot_comparison",
     "plot_montecarlo",
+    "plot_safety",
+    "separation_series",
+    "boundary_clearance_series",
     "animate_trajectories",
     "save_figure",
     "cumulative_fim",

@@ -8,6 +8,8 @@ import numpy as np
 
 from models import build_fim
 
+from ..scenario.geometry import point_segment_distance, points_in_polygon, polygon_edges, segment_clearance, segment_segment_distance, signed_distance
+from ..steering.safety import chord_separation
 from .style import _index, _scenario_of, _team_indices
 
 
@@ -175,3 +177,58 @@ def closest_approach(result, teams: tuple[int, int] | None = None) -> dict:
         "midpoint": 0.5 * (P[k, u] + P[k, v]),
     }
 
+
+
+def separation_series(result) -> np.ndarray:
+    """(steps,) closest approach of any two active UAVs over each step, on their chords, m.
+
+    Both UAVs move linearly along their chords (:func:`planner.steering.safety.chord_separation`);
+    ``inf`` where fewer than two UAVs are active.
+    """
+    P = np.asarray(result.positions, dtype=float)
+    active = np.asarray(result.active, dtype=bool)
+    both = active[:-1] & active[1:]
+    out = np.full(P.shape[0] - 1, np.inf)
+    for u in range(P.shape[1]):
+        for v in range(u + 1, P.shape[1]):
+            d = chord_separation(P[:-1, u], P[1:, u], P[:-1, v], P[1:, v])
+            out = np.minimum(out, np.where(both[:, u] & both[:, v], d, np.inf))
+    return out
+
+
+def boundary_clearance_series(result, scenario=None) -> dict[str, np.ndarray]:
+    """Per step, the closest any active UAV's chord comes to each kind of hard boundary, m (< 0: inside).
+
+    Keys present only for what the scenario has: ``"no-fly zones"``, ``"hard threat circles"``,
+    ``"operating area"``; ``"keep-out"`` (each team's circle around its estimate of the
+    step) always.
+    """
+    scenario = _scenario_of(result, scenario)
+    P = np.asarray(result.positions, dtype=float)
+    active = np.asarray(result.active, dtype=bool)
+    moving = active[:-1] & active[1:]
+    T = P.shape[0] - 1
+    series: dict[str, np.ndarray] = {}
+
+    def worst(name, per_uav):
+        series[name] = np.minimum(series.get(name, np.full(T, np.inf)), np.where(moving[:, per_uav[0]], per_uav[1], np.inf))
+
+    for u in range(P.shape[1]):
+        P0, P1 = P[:-1, u], P[1:, u]
+        for zone in getattr(scenario, "no_fly_zones", ()):
+            worst("no-fly zones", (u, segment_clearance(P0, P1, zone.vertices)))
+        for threat in scenario.threats:
+            if getattr(threat, "hard_radius", None):
+                worst("hard threat circles", (u, point_segment_distance(threat.center[None], P0, P1)[0] - threat.hard_radius))
+        area = getattr(scenario, "operating_area", None)
+        if area is not None:
+            A, B = polygon_edges(area)
+            gap = segment_segment_distance(P0, P1, A, B).min(axis=1)
+            inside = points_in_polygon(P0, area) & points_in_polygon(P1, area)
+            worst("operating area", (u, np.where(inside, gap, -np.abs(np.minimum(signed_distance(P0, area), signed_distance(P1, area))))))
+        team = int(result.team_of_uav[u])
+        S = np.asarray(result.estimates, dtype=float)[:-1, team]
+        e = P1 - P0
+        t = np.clip(np.sum((S - P0) * e, axis=1) / np.maximum(np.sum(e * e, axis=1), 1e-300), 0.0, 1.0)
+        worst("keep-out", (u, np.hypot(*(P0 + t[:, None] * e - S).T) - scenario.teams[team].hard_radius))
+    return series

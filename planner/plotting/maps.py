@@ -10,12 +10,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Ellipse, Patch
+from matplotlib.patches import Circle, Ellipse, Patch, Polygon
 
 from .._atomic import atomic_path
 from .geometry import auto_ellipse_scale, cumulative_fim, error_ellipse
 from .style import (
+    AREA_STYLE,
     EMITTER_STYLE,
+    HARD_CIRCLE_STYLE,
+    ZONE_STYLE,
     ESTIMATE_MARKER,
     KM,
     SENSOR_STYLE,
@@ -89,6 +92,27 @@ def _draw_threats(m: _Map, scenario) -> bool:
     if len(centers):
         m.ax.plot(centers[:, 0], centers[:, 1], THREAT_MARKER, color=THREAT_EDGE, markersize=7, linestyle="none", zorder=2)
     return bool(len(centers) and any(m.visible(c, kappa) for c, kappa in zip(centers, kappas)))
+
+
+def _draw_airspace(m: _Map, scenario) -> None:
+    """No-fly zones (hatched, named), hard threat circles and the operating area (dashed)."""
+    zones = getattr(scenario, "no_fly_zones", ())
+    for zone in zones:
+        V = zone.vertices / KM
+        m.ax.add_patch(Polygon(V, closed=True, zorder=1.5, **ZONE_STYLE))
+        if zone.name:
+            m.ax.annotate(zone.name, V.mean(axis=0), ha="center", va="center", fontsize="small", color=ZONE_STYLE["edgecolor"], zorder=8)
+    if zones and any(m.visible(z.vertices / KM) for z in zones):
+        m.add(Patch(**{k: v for k, v in ZONE_STYLE.items() if k != "lw"}), "no-fly zone")
+    hard = [t for t in scenario.threats if getattr(t, "hard_radius", None)]
+    for threat in hard:
+        m.ax.add_patch(Circle(threat.center / KM, threat.hard_radius / KM, zorder=2.5, **HARD_CIRCLE_STYLE))
+    if hard and any(m.visible(t.center / KM, t.hard_radius / KM) for t in hard):
+        m.add(Line2D([], [], color=HARD_CIRCLE_STYLE["edgecolor"], lw=HARD_CIRCLE_STYLE["lw"]), "hard threat circle")
+    area = getattr(scenario, "operating_area", None)
+    if area is not None:
+        m.ax.add_patch(Polygon(area / KM, closed=True, zorder=1.2, **AREA_STYLE))
+        m.add(Line2D([], [], color=AREA_STYLE["edgecolor"], lw=AREA_STYLE["lw"], linestyle=AREA_STYLE["linestyle"]), "operating area")
 
 
 def _draw_paths(m: _Map, result, scenario, idx, team_ids, show_bearings: bool, dt: float) -> None:
@@ -239,7 +263,8 @@ def plot_trajectories(
     Paths are coloured per team (:data:`TEAM_COLORS`); start positions are crosses; final
     positions carry the marker and colour (:data:`SENSOR_STYLE`) of the sensor each UAV
     reported last; true emitters are black stars; threats are grey discs of radius ``kappa``
-    (eq. 19) with a diamond at the centre. Legend entries of things outside ``zoom`` are left out.
+    (eq. 19) with a diamond at the centre; hard threat circles red rings; no-fly zones hatched
+    red, the operating area dashed green. Legend entries of things outside ``zoom`` are left out.
     """
     scenario = _scenario_of(result, scenario)
     idx = _indices(result, steps)
@@ -247,6 +272,7 @@ def plot_trajectories(
     m = _Map(_map_axes(ax), _check_zoom(zoom))
     dt = float(scenario.dt)
     threats_seen = _draw_threats(m, scenario)
+    _draw_airspace(m, scenario)
     _draw_paths(m, result, scenario, idx, team_ids, show_bearings, dt)
     if show_estimates or show_ellipses:
         _draw_estimates(m, result, scenario, int(idx[-1]), team_ids, show_estimates, show_ellipses, ellipse_scale, dt)
@@ -271,6 +297,7 @@ def _extent(result, scenario, team_ids) -> tuple[float, float, float, float]:
         pts.append(result.emitters[i] + np.array([[-r, -r], [r, r]]))
     for c, kappa in zip(scenario.threat_centers, scenario.threat_kappas):
         pts.append(c + np.array([[-kappa, -kappa], [kappa, kappa]]))
+    pts.extend(z.vertices for z in getattr(scenario, "no_fly_zones", ()))
     pts = np.concatenate(pts) / KM
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.04 * max(hi - lo)

@@ -31,6 +31,9 @@ START_MARKER = "x"
 EMITTER_STYLE = {"marker": "*", "color": "k", "markersize": 15, "linestyle": "none", "zorder": 6}
 ESTIMATE_MARKER = "+"
 THREAT_EDGE, THREAT_FACE, THREAT_MARKER = "0.3", "0.85", "D"
+ZONE_STYLE = {"facecolor": "#f4cccc", "edgecolor": "#a61c00", "hatch": "////", "lw": 1.2, "alpha": 0.8}
+HARD_CIRCLE_STYLE = {"fill": False, "edgecolor": "#a61c00", "lw": 1.6}
+AREA_STYLE = {"fill": False, "edgecolor": "#38761d", "lw": 1.6, "linestyle": (0, (6, 3))}
 MODE_LINESTYLES = ("-", "--", ":", "-.")
 KM = 1000.0
 

@@ -71,6 +71,9 @@ converts the local east-north paths to WGS 84 with pymap3d, ORIGIN being the geo
 position of the local frame's origin (ALT ellipsoidal, m, default 0).
   qgc-wpl: one QGroundControl 'QGC WPL 110' mission per UAV (uav_00.waypoints, ...):
            item 0 = home (the origin), then NAV_WAYPOINT items at --altitude above home.
+  qgc-plan: one QGroundControl .plan file per UAV (uav_00.plan, ...): the waypoints and a
+           geofence with the operating area (inclusion polygon), the no-fly zones
+           (exclusion polygons) and the hard threat circles (exclusion circles).
   geojson: mission.geojson, a FeatureCollection with a LineString per UAV and points for
            the emitters, the final estimates and the threats.
 
@@ -201,7 +204,7 @@ def _add_export(sub, formatter) -> None:
                        epilog=_EXPORT_EPILOG, formatter_class=formatter)
     p.add_argument("result_dir", metavar="RESULT_DIR", help="directory written by 'uavplan run' (result.npz, result.json)")
     p.add_argument("--origin", required=True, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame (deg, deg, m)")
-    p.add_argument("--format", choices=("qgc-wpl", "geojson"), default="qgc-wpl", help="output format (default: qgc-wpl)")
+    p.add_argument("--format", choices=("qgc-wpl", "qgc-plan", "geojson"), default="qgc-wpl", help="output format (default: qgc-wpl)")
     p.add_argument("--every", type=_positive_int, default=10, metavar="N",
                    help="keep every N-th step as a waypoint, and the last (default: 10)")
     p.add_argument("--altitude", type=_finite_float, default=100.0, metavar="M", help="flight altitude above home, m (default: 100)")

@@ -8,6 +8,12 @@ metres. Given the geodetic origin of that frame, :func:`export` writes
   Planner and pymavlink's ``mavwp.MAVWPLoader``. Item 0 is the home position (the origin,
   frame 0 = global, absolute altitude); then one ``MAV_CMD_NAV_WAYPOINT`` (16) per kept
   step, in frame 3 (global, altitude relative to home) at the flight altitude.
+* ``qgc-plan``: one QGroundControl ``.plan`` file per UAV (``uav_00.plan``, ...), the JSON
+  plan-file format of QGroundControl (``fileType "Plan"``): ``mission.items`` are
+  ``SimpleItem`` ``MAV_CMD_NAV_WAYPOINT`` items at the flight altitude above home, and the
+  ``geoFence`` holds the operating area as an inclusion polygon, every no-fly zone as an
+  exclusion polygon and every hard threat circle as an exclusion circle, so that the
+  autopilot enforces the same airspace the planner kept.
 * ``geojson``: one ``mission.geojson`` FeatureCollection with a LineString per UAV
   (properties ``uav``, ``team``, ``team_name``, ``sensors``) and Point features for the
   true emitters, the final estimates and the threats.
@@ -41,7 +47,7 @@ from .simulation_result import SimulationResult
 
 __all__ = ["FORMATS", "DEFAULT_EVERY", "DEFAULT_ALTITUDE", "export", "local_to_geodetic", "parse_origin", "waypoint_indices"]
 
-FORMATS = ("qgc-wpl", "geojson")
+FORMATS = ("qgc-wpl", "qgc-plan", "geojson")
 DEFAULT_EVERY = 10
 """Keep every 10th step (300 m apart at 30 m/s and 1 s steps), plus the last one."""
 DEFAULT_ALTITUDE = 100.0
@@ -174,7 +180,7 @@ def export(
         A directory written by :meth:`SimulationResult.save` / ``uavplan run`` (or the result).
     origin : (lat_deg, lon_deg[, alt_m]) or "LAT,LON[,ALT]"
         Geodetic position of the local frame's origin (WGS 84; altitude ellipsoidal, m).
-    fmt : {"qgc-wpl", "geojson"}
+    fmt : {"qgc-wpl", "qgc-plan", "geojson"}
     out_dir : path, optional
         Where to write; default ``result_dir`` (required when passing a result object).
     every : int
@@ -204,6 +210,8 @@ def export(
     source = os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None
     if fmt == "qgc-wpl":
         return _write_wpl(result, out, ks, origin, float(altitude))
+    if fmt == "qgc-plan":
+        return _write_qgc_plan(result, out, ks, origin, float(altitude))
     return [_write_geojson(result, out, ks, origin, float(altitude), every, source)]
 
 
@@ -215,6 +223,73 @@ def _write_wpl(result, out: Path, ks: np.ndarray, origin, altitude: float) -> li
         lat, lon, _ = local_to_geodetic(positions[ks, u, :], origin, altitude)
         path = out / f"uav_{u:02d}.waypoints"
         atomic_write_text(path, _wpl_text(origin, lat, lon, altitude))
+        written.append(path)
+    return written
+
+
+def _latlon(points, origin) -> list[list[float]]:
+    """``[[lat, lon], ...]`` of local points (m) on the ground of the origin."""
+    lat, lon, _ = local_to_geodetic(np.asarray(points, dtype=float).reshape(-1, 2), origin, 0.0)
+    return [[float(a), float(b)] for a, b in zip(lat, lon)]
+
+
+def _geofence(scenario, origin) -> dict:
+    """The plan's ``geoFence``: the operating area (inclusion), no-fly zones and hard threat circles (exclusion)."""
+    polygons, circles = [], []
+    if scenario is not None:
+        if getattr(scenario, "operating_area", None) is not None:
+            polygons.append({"inclusion": True, "polygon": _latlon(scenario.operating_area, origin), "version": 1})
+        for zone in getattr(scenario, "no_fly_zones", ()):
+            polygons.append({"inclusion": False, "polygon": _latlon(zone.vertices, origin), "version": 1})
+        for threat in scenario.threats:
+            if getattr(threat, "hard_radius", None):
+                circles.append({"circle": {"center": _latlon(threat.center, origin)[0], "radius": float(threat.hard_radius)},
+                                "inclusion": False, "version": 1})
+    return {"circles": circles, "polygons": polygons, "version": 2}
+
+
+def _write_qgc_plan(result, out: Path, ks: np.ndarray, origin, altitude: float) -> list[Path]:
+    """One QGroundControl ``.plan`` per UAV: waypoints as SimpleItems and the airspace as its geofence."""
+    positions = np.asarray(result.positions, dtype=float)
+    scenario = result.scenario
+    fence = _geofence(scenario, origin)
+    speed = float(scenario.speed) if scenario is not None else 0.0
+    written = []
+    for u in range(positions.shape[1]):
+        lat, lon, _ = local_to_geodetic(positions[ks, u, :], origin, altitude)
+        items = [
+            {
+                "AMSLAltAboveTerrain": None,
+                "Altitude": altitude,
+                "AltitudeMode": 1,
+                "autoContinue": True,
+                "command": MAV_CMD_NAV_WAYPOINT,
+                "doJumpId": i + 1,
+                "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                "params": [0, 0, 0, None, float(la), float(lo), altitude],
+                "type": "SimpleItem",
+            }
+            for i, (la, lo) in enumerate(zip(lat, lon))
+        ]
+        plan = {
+            "fileType": "Plan",
+            "geoFence": fence,
+            "groundStation": "QGroundControl",
+            "mission": {
+                "cruiseSpeed": speed,
+                "firmwareType": 0,
+                "globalPlanAltitudeMode": 1,
+                "hoverSpeed": 0,
+                "items": items,
+                "plannedHomePosition": [origin[0], origin[1], origin[2]],
+                "vehicleType": 1,
+                "version": 2,
+            },
+            "rallyPoints": {"points": [], "version": 2},
+            "version": 1,
+        }
+        path = out / f"uav_{u:02d}.plan"
+        atomic_write_text(path, json.dumps(plan, indent=1, allow_nan=False) + "\n")
         written.append(path)
     return written
 

@@ -16,13 +16,15 @@ from .allocation import TABLE_I, allocate, permissible_combinations
 from .closed_loop import simulate
 from .estimation import LOSSES, EmitterEstimate, HybridMLE, fisher_information, hybrid_mle
 from .results import SimulationResult
-from .scenario import Scenario, ScenarioError, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
+from .scenario import NoFlyZone, Scenario, ScenarioError, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
 from .steering import HorizonPlan, MyopicPlan, MyopicPlanner, RecedingHorizonPlanner
+from .steering.safety import SafetyLayer
 from .studies import MonteCarloSummary, montecarlo
 
 __all__ = [
     "Team",
     "Threat",
+    "NoFlyZone",
     "Scenario",
     "ScenarioError",
     "load_scenario",
@@ -43,6 +45,7 @@ __all__ = [
     "MyopicPlan",
     "RecedingHorizonPlanner",
     "HorizonPlan",
+    "SafetyLayer",
     "montecarlo",
     "MonteCarloSummary",
 ]

@@ -122,7 +122,7 @@ def test_validate_ok():
     proc = uavplan("validate", *sorted(SCENARIOS.glob("*.toml")))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
-    assert len(lines) == 4 and all(line.startswith("ok: ") for line in lines)
+    assert len(lines) == len(list(SCENARIOS.glob("*.toml"))) and all(line.startswith("ok: ") for line in lines)
     assert "2 team(s)" in lines[0] and "3 threat(s)" in lines[0]
 
 

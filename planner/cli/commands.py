@@ -146,6 +146,18 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _airspace(scenario) -> str:
+    """``", min_separation 100 m, 1 no-fly zone(s), ..."``: what the safety layer will guarantee."""
+    parts = [f"min_separation {scenario.min_separation:g} m" if scenario.min_separation > 0 else "no separation guarantee (min_separation = 0)"]
+    if scenario.no_fly_zones:
+        parts.append(f"{len(scenario.no_fly_zones)} no-fly zone(s)")
+    if scenario.hard_threats:
+        parts.append(f"{len(scenario.hard_threats)} hard threat circle(s)")
+    if scenario.operating_area is not None:
+        parts.append("an operating area")
+    return ", " + ", ".join(parts)
+
+
 def cmd_validate(args) -> int:
     bad = 0
     for path in args.scenario:
@@ -163,6 +175,7 @@ def cmd_validate(args) -> int:
         print(
             f"ok: {path}{label}: {scenario.n_teams} team(s) [{teams}], {len(scenario.threats)} threat(s), "
             f"{scenario.speed:g} m/s, dt {scenario.dt:g} s, {scenario.turn_rate_deg:g} deg/s, {scenario.information} information"
+            + _airspace(scenario)
         )
     return 2 if bad else 0
 

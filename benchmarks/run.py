@@ -7,6 +7,7 @@ report, not a test. Sections (see benchmarks/README.md):
 1. myopic planning call, 2 teams of 3 (fig1e)      4. closed loop, fig1a, 3000 steps
 2. scaling to 1, 5, 20, 50 teams                   5. receding-horizon planning call, H=20
 3. incremental MLE update at k = 10 ... 10000      6. Monte Carlo throughput, 1 and 2 workers
+7. the safety layer: planning call and closed loop against paper mode
 
 Usage::
 
@@ -117,7 +118,7 @@ def parse_args(argv=None):
 
     parser = argparse.ArgumentParser(description="uavplan benchmark suite (issue 6)")
     parser.add_argument("--quick", action="store_true", help="smoke run: fewer repeats and steps (< 2 min)")
-    parser.add_argument("--only", nargs="+", choices=sorted(SECTIONS), metavar="SECTION", help="run only these sections (1-6)")
+    parser.add_argument("--only", nargs="+", choices=sorted(SECTIONS), metavar="SECTION", help="run only these sections (1-7)")
     parser.add_argument("--out", type=Path, default=None, help=f"JSON output path (default {DEFAULT_OUT.relative_to(HERE.parent)})")
     parser.add_argument("--profile", action="store_true", help="attach profiles to every section, not only where a target is missed")
     parser.add_argument("--markdown", action="store_true", help="also print the table as Markdown")

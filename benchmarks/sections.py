@@ -836,6 +836,8 @@ def section_montecarlo(cfg) -> dict:
     return {"name": "Monte Carlo throughput", "rows": rows, "details": details, "profiles": profiles}
 
 
+from sections_safety import section_safety  # noqa: E402
+
 SECTIONS = {
     "1": section_myopic,
     "2": section_scaling,
@@ -843,4 +845,5 @@ SECTIONS = {
     "4": section_closed_loop,
     "5": section_horizon,
     "6": section_montecarlo,
+    "7": section_safety,
 }

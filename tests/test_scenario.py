@@ -321,7 +321,7 @@ def examples() -> dict[str, Scenario]:
 
 
 def test_all_example_files_present(examples):
-    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic"}
+    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic", "dynamic12"}
 
 
 @pytest.mark.parametrize(
@@ -349,10 +349,24 @@ def test_example_parameters(examples, stem, sensors1, sensors2, sigma_sc):
 
 def test_examples_share_one_geometry(examples):
     reference = examples["fig1a_sc_sc"]
-    for s in examples.values():
+    for name, s in examples.items():
+        if name == "dynamic12":  # one large team, not the paper's two teams of 3 (below)
+            continue
         np.testing.assert_array_equal(s.uav_positions, reference.uav_positions)
         np.testing.assert_array_equal(s.initial_guesses, reference.initial_guesses)
         np.testing.assert_array_equal(s.threat_centers, reference.threat_centers)
+
+
+def test_dynamic12_is_one_large_dynamic_team_far_out(examples):
+    s, paper = examples["dynamic12"], examples["fig2_dynamic"]
+    (team,) = s.teams
+    assert team.n_uavs == 12 and team.is_dynamic and s.noise == paper.noise
+    gaps = np.hypot(*(team.uav_positions[:, None] - team.uav_positions[None]).transpose(2, 0, 1))
+    assert gaps[np.triu_indices(12, 1)].min() >= 300.0
+    assert np.hypot(*(team.uav_positions - team.emitter).T).min() > 35e3
+    np.testing.assert_array_equal(team.emitter, paper.teams[0].emitter)
+    np.testing.assert_array_equal(team.initial_guess, paper.teams[0].initial_guess)
+    np.testing.assert_array_equal(s.threat_centers, paper.threat_centers)
 
 
 def test_example_geometry_as_designed(examples):

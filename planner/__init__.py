@@ -12,7 +12,7 @@ The layers, each importing only those before it::
 import sys
 
 from . import _legacy
-from .allocation import TABLE_I, allocate, permissible_combinations
+from .allocation import TABLE_I, NoPermissibleCombination, allocate, permissible_combinations
 from .closed_loop import simulate
 from .estimation import LOSSES, EmitterEstimate, HybridMLE, fisher_information, hybrid_mle
 from .results import SimulationResult
@@ -34,6 +34,7 @@ __all__ = [
     "simulate",
     "SimulationResult",
     "allocate",
+    "NoPermissibleCombination",
     "permissible_combinations",
     "TABLE_I",
     "hybrid_mle",

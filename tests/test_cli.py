@@ -24,7 +24,7 @@ SCENARIOS = ROOT / "examples" / "scenarios"
 FIG1A = SCENARIOS / "fig1a_sc_sc.toml"
 FIG2 = SCENARIOS / "fig2_dynamic.toml"
 ENV = {**os.environ, "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
-TIMING_FIELDS = {"planning_time", "solver_time"}
+TIMING_FIELDS = {"planning_time", "solver_time", "allocation_time"}
 
 
 def uavplan(*args, cwd=None, timeout=180) -> subprocess.CompletedProcess:
@@ -123,7 +123,13 @@ def test_validate_ok():
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == len(list(SCENARIOS.glob("*.toml"))) and all(line.startswith("ok: ") for line in lines)
-    assert "2 team(s)" in lines[0] and "3 threat(s)" in lines[0]
+    by_name = {line.split()[1]: line for line in lines}
+    fig1a = by_name[str(FIG1A)]
+    assert "2 team(s)" in fig1a and "3 threat(s)" in fig1a and "allocation" not in fig1a
+    # Dynamic teams: how they allocate and what a step of it costs.
+    assert by_name[str(FIG2)].count("allocation: exhaustive over 9 combinations") == 2
+    assert "allocation: greedy search of the 3^12" in by_name[str(SCENARIOS / "dynamic12.toml")]
+    assert "ms a step" in by_name[str(SCENARIOS / "dynamic12.toml")]
 
 
 def test_other_errors_exit_1_with_traceback_only_on_request():

@@ -321,7 +321,7 @@ def examples() -> dict[str, Scenario]:
 
 
 def test_all_example_files_present(examples):
-    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic", "dynamic12"}
+    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic", "dynamic12", "zones_concave"}
 
 
 @pytest.mark.parametrize(
@@ -350,7 +350,7 @@ def test_example_parameters(examples, stem, sensors1, sensors2, sigma_sc):
 def test_examples_share_one_geometry(examples):
     reference = examples["fig1a_sc_sc"]
     for name, s in examples.items():
-        if name == "dynamic12":  # one large team, not the paper's two teams of 3 (below)
+        if name in ("dynamic12", "zones_concave"):  # not the paper's geometry: one large team; restricted airspace
             continue
         np.testing.assert_array_equal(s.uav_positions, reference.uav_positions)
         np.testing.assert_array_equal(s.initial_guesses, reference.initial_guesses)

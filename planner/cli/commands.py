@@ -146,6 +146,29 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _allocation_note(team, noise) -> str:
+    """How a dynamic team allocates its sensors (eq. 21) and what that costs a step, measured here."""
+    import time
+
+    from ..allocation import allocate, auto_method, permissible_combinations
+
+    K = team.n_uavs
+    if auto_method(K) == "exhaustive":
+        what = f"exhaustive over {len(permissible_combinations(K))} combinations"
+    else:
+        what = f"greedy search of the 3^{K} = {3.0**K:.2g} assignments, never listed"
+    try:
+        allocate(team.uav_positions, team.initial_guess, noise)  # the first call builds what it needs
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            allocate(team.uav_positions, team.initial_guess, noise)
+            times.append(time.perf_counter() - t0)
+    except ValueError as exc:
+        return f"allocation: {what}; cost not measured ({exc})"
+    return f"allocation: {what}; {_fmt(sorted(times)[2] * 1e3, 'ms', 2)} a step on this machine"
+
+
 def _airspace(scenario) -> str:
     """``", min_separation 100 m, 1 no-fly zone(s), ..."``: what the safety layer will guarantee."""
     parts = [f"min_separation {scenario.min_separation:g} m" if scenario.min_separation > 0 else "no separation guarantee (min_separation = 0)"]
@@ -168,7 +191,7 @@ def cmd_validate(args) -> int:
             bad += 1
             continue
         teams = "; ".join(
-            f"{name}: {t.n_uavs} UAVs, {'dynamic' if t.is_dynamic else ','.join(t.sensors)}"
+            f"{name}: {t.n_uavs} UAVs, " + (f"dynamic ({_allocation_note(t, scenario.noise)})" if t.is_dynamic else ",".join(t.sensors))
             for name, t in zip(_team_names(scenario), scenario.teams)
         )
         label = f" ({scenario.name})" if scenario.name else ""

@@ -43,6 +43,7 @@ class Recorder:
         self.measured = np.zeros((T, U), dtype=bool)
         self.can_localize = np.ones((T, N), dtype=bool)
         self.planning_time = np.zeros(steps)
+        self.allocation_time = np.zeros(T)
         self.keep_out_active = np.zeros((steps, U), dtype=bool)
         self.singular = np.zeros((steps, N), dtype=bool)
         self.solver_status = np.full(steps, "", dtype=object)
@@ -105,6 +106,7 @@ class Recorder:
             instant_crlb_trace=self.instant_crlb_trace,
             estimator_success=self.estimator_success,
             planning_time=self.planning_time,
+            allocation_time=self.allocation_time,
             keep_out_active=self.keep_out_active,
             singular=self.singular,
             solver_status=self.solver_status.astype(str),

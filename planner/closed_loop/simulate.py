@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from ..allocation import first_combination
 from ..results import SimulationResult
 from ..scenario import Scenario
 from ..scenario.events import event_to_dict
@@ -112,7 +113,7 @@ def simulate(
         safety=SafetyLayer(scenario, keep_out_margin=getattr(_myopic_of(planner), "keep_out_margin", None)),
     )
     emitters = np.array([team.emitter for team in teams])
-    recorder = Recorder(steps, layout.n_uavs, layout.n_teams, np.concatenate([t.kinds if t.kinds is not None else t.combos[0] for t in teams]))
+    recorder = Recorder(steps, layout.n_uavs, layout.n_teams, np.concatenate([t.kinds if t.kinds is not None else first_combination(t.uavs.size) for t in teams]))
     t_start = time.perf_counter()
 
     for k in range(steps + 1):
@@ -122,7 +123,9 @@ def simulate(
         for i, team in enumerate(loop.teams):
             observation = None
             if team.can_localize:
+                t_alloc = time.perf_counter()
                 team.allocated = allocate_sensors(team, faults.reported, faults.dropped, noise, use_prior)
+                recorder.allocation_time[k] += time.perf_counter() - t_alloc if team.dynamic else 0.0
                 observation = measure(team, team.allocated, loop.positions, faults, rng, noise_vec, k)
                 estimate(team, observation)
             recorder.team(k, i, team, observation)

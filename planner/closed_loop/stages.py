@@ -22,12 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models._checks import MIN_RANGE, MIN_UAVS
+from models._checks import MIN_RANGE, MIN_UAVS, SENSOR_KINDS
 from models.fim import build_fim
 from models.measure import Measurement, build_measurement_model, wrap_angle
 from models.sensors import ANGLE_KINDS, measurement_size, value_kinds
 
-from ..allocation import allocation_dets
+from ..allocation import NoPermissibleCombination, allocate, first_combination
 from ..steering import MyopicPlanner
 from ..steering.kinematics import keep_out_step
 from .faults import Faults, outlier_offset
@@ -62,21 +62,29 @@ def allocate_sensors(team: TeamState, reported: np.ndarray, dropped: dict, noise
 
     A fixed team keeps its kinds; a dynamic one takes the permissible combination with the
     largest det of its hybrid FIM at the reported positions and the current estimate (eq. 21;
-    with ``use_prior``, of the gathered information plus the FIM), avoiding the kinds that
-    are out (unless every combination needs one of them).
+    with ``use_prior``, of the gathered information plus the FIM), by
+    :func:`planner.allocation.allocate` (exhaustive for small teams, a greedy search beyond),
+    avoiding the kinds that are out unless no permissible combination does. A UAV on the
+    estimate (no information to choose by) gets the first permissible combination.
     """
     if not team.dynamic:
         return team.kinds
-    combos = team.combos
-    if dropped:
-        allowed = tuple(
-            c for c in combos
-            if all(not dropped.get(int(u)) or c[j] not in dropped[int(u)] for j, u in enumerate(team.uavs))
-        )
-        combos = allowed or combos
     prior = team.info_est if use_prior else None
-    dets = allocation_dets(reported[team.uavs], team.estimate, noise, combos, prior)
-    return combos[int(np.argmax(np.where(np.isfinite(dets), dets, -np.inf)))]
+    P = reported[team.uavs]
+    try:
+        try:
+            return allocate(P, team.estimate, noise, fim_prior=prior, allowed=_allowed_kinds(team.uavs, dropped) if dropped else None)
+        except NoPermissibleCombination:
+            return allocate(P, team.estimate, noise, fim_prior=prior)
+    except ValueError:
+        return first_combination(len(P))
+
+
+def _allowed_kinds(uavs: np.ndarray, dropped: dict) -> list | None:
+    """The kinds each UAV of a dynamic team may be given while ``dropped`` are out (None: any)."""
+    # A UAV with every sensor out is left free: whatever it is given, it yields nothing.
+    allowed = [frozenset(SENSOR_KINDS) - dropped[int(u)] if dropped.get(int(u)) else None for u in uavs]
+    return allowed if any(a is not None for a in allowed) else None
 
 
 # --------------------------------------------------------------------------------------------

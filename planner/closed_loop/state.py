@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..allocation import allocate, is_permissible, permissible_combinations
+from ..allocation import allocate, first_combination, is_permissible
 from ..estimation import HybridMLE
 from ..scenario import Team
 from ..steering import MyopicPlanner, RecedingHorizonPlanner
@@ -30,8 +30,6 @@ class TeamState:
         Whether the kinds are allocated every step (eq. 21).
     kinds : tuple of str or None
         The fixed kinds of ``uavs`` (None for a dynamic team).
-    combos : tuple or None
-        A dynamic team's permissible combinations for ``len(uavs)`` UAVs.
     estimator : HybridMLE
     estimate : (2,) ndarray, m
         The current emitter estimate.
@@ -50,7 +48,6 @@ class TeamState:
     uavs: np.ndarray
     dynamic: bool
     kinds: tuple[str, ...] | None
-    combos: tuple | None
     estimator: HybridMLE
     estimate: np.ndarray
     emitter: np.ndarray
@@ -66,7 +63,6 @@ class TeamState:
             uavs=np.arange(uavs.start, uavs.stop),
             dynamic=team.is_dynamic,
             kinds=None if team.is_dynamic else tuple(team.sensors),
-            combos=permissible_combinations(uavs.stop - uavs.start) if team.is_dynamic else None,
             estimator=HybridMLE(noise, team.initial_guess, loss=loss, loss_scale=loss_scale),
             estimate=np.array(team.initial_guess, dtype=float),
             emitter=np.array(team.emitter, dtype=float),
@@ -80,11 +76,7 @@ def lose_uav(state: TeamState, u: int, reported: np.ndarray, noise, prior) -> st
     state.uavs = state.uavs[keep]
     K = state.uavs.size
     if state.dynamic:
-        try:
-            state.combos = permissible_combinations(K) if K else None
-        except ValueError:
-            state.combos = None
-        state.can_localize = state.combos is not None
+        state.can_localize = K >= 2  # two AOA UAVs localize; one UAV cannot
         if not state.can_localize:
             return f"UAV {u} lost; its dynamic team of {K} UAV(s) cannot localize: estimate held, remaining UAVs loiter"
         return f"UAV {u} lost; its dynamic team re-allocates among {K} UAVs"
@@ -92,18 +84,14 @@ def lose_uav(state: TeamState, u: int, reported: np.ndarray, noise, prior) -> st
     if K and is_permissible(kinds):
         state.kinds = kinds
         return f"UAV {u} lost; its team goes on with {kinds}"
-    try:
-        combos = permissible_combinations(K) if K else ()
-    except ValueError:
-        combos = ()
-    if not combos:
+    if K < 2:
         state.kinds = kinds
         state.can_localize = False
         return f"UAV {u} lost; the remaining {kinds} cannot localize and no combination of {K} UAV(s) can: estimate held, remaining UAVs loiter"
     try:
-        state.kinds = allocate(reported[state.uavs], state.estimate, noise, combos, fim_prior=prior)
+        state.kinds = allocate(reported[state.uavs], state.estimate, noise, fim_prior=prior)
     except ValueError:  # a UAV on the estimate: no information to choose by
-        state.kinds = combos[0]
+        state.kinds = first_combination(K)
     return f"UAV {u} lost; the remaining {kinds} cannot localize, the team switches to {state.kinds} (eq. 21)"
 
 

@@ -68,6 +68,11 @@ RESULT_JSON = "result.json"
 FORMAT = "uavplan-result"
 FORMAT_VERSION = 1
 _JSON_KEY = "__json__"  # the JSON document inside a single-file result
+# Arrays added after format version 1 was fixed: files written before them load with these.
+_LATER_ARRAYS = {
+    "allocation_time": lambda arrays: np.zeros(arrays["positions"].shape[0]),
+    "unsafe": lambda arrays: np.zeros(arrays["keep_out_active"].shape, dtype=bool),
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -245,7 +250,7 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 def _read_npz(path: Path, names) -> dict[str, np.ndarray]:
     with np.load(path, allow_pickle=False) as data:
-        missing = [name for name in names if name not in data.files]
+        missing = [name for name in names if name not in data.files and name not in _LATER_ARRAYS]
         if missing:
             raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; not a complete uavplan result")
         return {name: data[name] for name in data.files}
@@ -282,6 +287,7 @@ def _check_document(document, source: str) -> None:
 def _build_result(result_class, arrays: dict[str, np.ndarray], document: dict, source: str, scenario=None):
     if scenario is None and document.get("scenario") is not None:
         scenario = scenario_from_dict(document["scenario"], source=f"{source} (scenario)")
+    arrays = {**{name: make(arrays) for name, make in _LATER_ARRAYS.items() if name not in arrays}, **arrays}
     fields = {name: arrays[name] for name in result_class.array_fields()}
     metadata = from_json_value(document.get("metadata") or {})
     return result_class(**fields, metadata=metadata, scenario=scenario)

@@ -44,6 +44,9 @@ class SimulationResult:
         without any measurement, the previous step's flag).
     planning_time : (steps,) ndarray, s
         Wall time of each planning call (all teams).
+    allocation_time : (steps+1,) ndarray, s
+        Wall time of the sensor allocation (eq. 21) at each index, all dynamic teams
+        together (0 where no team allocates).
     keep_out_active : (steps, U) bool ndarray
         Steps where the keep-out rule changed a UAV's heading.
     singular : (steps, N) bool ndarray
@@ -95,6 +98,7 @@ class SimulationResult:
     instant_crlb_trace: np.ndarray
     estimator_success: np.ndarray
     planning_time: np.ndarray
+    allocation_time: np.ndarray
     keep_out_active: np.ndarray
     singular: np.ndarray
     solver_status: np.ndarray

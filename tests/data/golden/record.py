@@ -29,7 +29,7 @@ except ImportError:  # pragma: no cover
     import tomli as tomllib
 
 SCENARIOS = ROOT / "examples" / "scenarios"
-TIMING = ("planning_time", "solver_time")
+TIMING = ("planning_time", "solver_time", "allocation_time")
 # No wall-time limit, so that machine load can never make a horizon step fall back.
 IPOPT = {"max_wall_time": 1e6}
 

@@ -315,6 +315,7 @@ def _rss() -> int:
 
 
 def section_memory(args) -> dict:
+    from models._checks import COMPILED_CACHE_SIZE
     from planner import allocate, simulate
 
     noise = noises()["sigma_S=5e-8"]
@@ -335,7 +336,8 @@ def section_memory(args) -> dict:
     rows = [
         row("memory", "allocate K=20: tracemalloc peak", peak / 1e6, "MB", 10.0, "<="),
         row("memory", f"20-UAV dynamic loop, {steps} steps: RSS growth", (after - before) / 1e6, "MB",
-            note=f"{before / 1e6:.0f} -> {after / 1e6:.0f} MB; {distinct} distinct combinations (the estimator and planner compile per combination)"),
+            note=f"{before / 1e6:.0f} -> {after / 1e6:.0f} MB; {distinct} distinct combinations (the estimator and planner compile per "
+                 f"combination, at most {COMPILED_CACHE_SIZE} kept per builder)"),
     ]
     return {"name": "memory", "rows": rows, "details": details}
 

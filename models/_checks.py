@@ -11,6 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+COMPILED_CACHE_SIZE = 32
+"""Most compiled functions kept per builder keyed on a sensor combination: a dynamic team of K
+UAVs has up to 3^K combinations, so every such cache is bounded (least recently used first
+out; an evicted one is rebuilt when it comes back)."""
+
 SENSOR_KINDS = ("AOA", "TDOA", "SC")
 
 # Minimum number of UAVs of one kind for that kind to contribute any information

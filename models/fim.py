@@ -7,6 +7,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from ._checks import COMPILED_CACHE_SIZE
 from ._inputs import team_inputs
 from .noise import NOISE_SIZE, NoiseModel
 from .sensors import measurement_blocks
@@ -40,7 +41,7 @@ def hybrid_fim_sx(P: ca.SX, s: ca.SX, noise: ca.SX, sensors: tuple[str, ...]) ->
     return 0.5 * (fim + fim.T)
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def build_fim(sensors: tuple[str, ...]) -> ca.Function:
     """Compiled ``hybrid_fim(uav_positions, emitter, noise) -> fim`` for one sensor combination."""
     K = len(sensors)

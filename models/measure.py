@@ -8,7 +8,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import as_points, as_sensors
+from ._checks import COMPILED_CACHE_SIZE, as_points, as_sensors
 from ._inputs import team_inputs
 from .noise import NOISE_SIZE, NoiseModel
 from .sensors import ANGLE_KINDS, measurement_blocks, value_kinds
@@ -21,7 +21,7 @@ def wrap_angle(x):
     return np.pi - np.mod(np.pi - np.asarray(x, dtype=float), 2 * np.pi)
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def build_measurement_model(sensors: tuple[str, ...]) -> ca.Function:
     """Compiled ``measurement_model(uav_positions, emitter, noise) -> (values, covariance, jacobian)``.
 

@@ -18,7 +18,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ._checks import as_fim, as_float, as_point, as_points
+from ._checks import COMPILED_CACHE_SIZE, as_fim, as_float, as_point, as_points
 from ._inputs import team_inputs
 from .fim import hybrid_fim_sx
 from .noise import NOISE_SIZE, NoiseModel
@@ -71,7 +71,7 @@ def log_objective_sx(P, s, noise, sensors, beta, threat_centers, threat_kappas, 
     return value, F
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def build_log_objective(sensors: tuple[str, ...], n_threats: int, n_other: int) -> ca.Function:
     """Compiled ``log_objective`` with its exact gradient, for one structure.
 

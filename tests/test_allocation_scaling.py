@@ -323,3 +323,25 @@ def test_closed_loop_of_a_large_dynamic_team_reports_its_allocation_time():
 def test_fixed_teams_spend_no_allocation_time(fig1e):
     r = simulate(fig1e, steps=3, seed=0)
     np.testing.assert_array_equal(r.allocation_time, np.zeros(4))
+
+
+def test_compiled_functions_per_combination_are_bounded():
+    """A dynamic team meets many combinations: no builder keyed on one keeps more than COMPILED_CACHE_SIZE."""
+    import itertools
+
+    from models._checks import COMPILED_CACHE_SIZE
+    from models.fim import build_fim
+    from models.measure import build_measurement_model
+    from planner.estimation import kernels
+
+    combos = list(itertools.islice(itertools.product(("AOA", "TDOA", "SC"), repeat=4), COMPILED_CACHE_SIZE + 8))
+    for combo in combos:
+        build_fim(combo)
+        build_measurement_model(combo)
+        kernels._single_kernels(combo)
+    assert build_fim.cache_info().currsize <= COMPILED_CACHE_SIZE == build_fim.cache_info().maxsize
+    assert build_measurement_model.cache_info().currsize <= COMPILED_CACHE_SIZE
+    assert kernels._build_taylor_terms.cache_info().currsize <= COMPILED_CACHE_SIZE
+    assert len(kernels._THREAD.kernels) <= COMPILED_CACHE_SIZE
+    # an evicted combination is simply built again
+    assert build_fim(combos[0]).name() == "hybrid_fim"

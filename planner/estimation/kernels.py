@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import OrderedDict
 from functools import lru_cache
 
 import casadi as ca
 
+from models._checks import COMPILED_CACHE_SIZE
 from models.noise import NOISE_SIZE
 from models.sensors import ANGLE_KINDS, measurement_blocks, value_kinds
 
@@ -60,7 +62,7 @@ def _residual_sx(z: ca.SX, h: ca.SX, sensors: tuple[str, ...]) -> ca.SX:
     return ca.vertcat(*parts)
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def _build_covariance(sensors: tuple[str, ...]) -> ca.Function:
     """``mle_covariance(uav_positions, covariance_at, noise) -> covariance`` (m*m, column major)."""
     p, c, noise, _, cov = _symbols(sensors)  # the covariance evaluated at the point c
@@ -83,7 +85,7 @@ def _normal_sx(sensors: tuple[str, ...]):
     return p, s, z, w, v, Jv, chi2, b, F
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def _build_normal_terms(sensors: tuple[str, ...]) -> ca.Function:
     """``mle_normal_terms(uav_positions, values, whitening, emitter) -> terms`` (6).
 
@@ -98,7 +100,7 @@ def _build_normal_terms(sensors: tuple[str, ...]) -> ca.Function:
     )
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def _build_whitened_terms(sensors: tuple[str, ...]) -> ca.Function:
     """``mle_whitened_terms(uav_positions, values, whitening, emitter) -> terms`` (3 m).
 
@@ -117,7 +119,7 @@ def _taylor_indices(order: int) -> list[tuple[int, int]]:
     return [(n - j, j) for n in range(order + 1) for j in range(n + 1)]
 
 
-@lru_cache(maxsize=None)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def _build_taylor_terms(sensors: tuple[str, ...]) -> ca.Function:
     """``mle_taylor_terms(uav_positions, values, whitening, emitter) -> terms``.
 
@@ -149,13 +151,17 @@ def _build_taylor_terms(sensors: tuple[str, ...]) -> ca.Function:
 def _single_kernels(sensors: tuple[str, ...]) -> tuple[BufferedFunction, BufferedFunction]:
     """Buffered ``(covariance, taylor_terms)`` kernels of one record of ``sensors``.
 
-    One pair per thread: a kernel's buffers must not be shared between threads.
+    One pair per thread: a kernel's buffers must not be shared between threads. At most
+    ``COMPILED_CACHE_SIZE`` combinations are kept (least recently used first out).
     """
     cache = getattr(_THREAD, "kernels", None)
     if cache is None:
-        cache = _THREAD.kernels = {}
+        cache = _THREAD.kernels = OrderedDict()
     kernels = cache.get(sensors)
     if kernels is None:
         kernels = cache[sensors] = (BufferedFunction(_build_covariance(sensors)), BufferedFunction(_build_taylor_terms(sensors)))
+        while len(cache) > COMPILED_CACHE_SIZE:
+            cache.popitem(last=False)
+    else:
+        cache.move_to_end(sensors)
     return kernels
-

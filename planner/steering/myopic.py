@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from models._checks import as_float
+from models._checks import COMPILED_CACHE_SIZE, as_float
 from models.noise import NOISE_SIZE
 from models.objective import SINGULAR_RATIO, log_det_sx, log_objective_sx
 
@@ -31,7 +32,7 @@ log = logging.getLogger(__name__)
 GRADIENTS = ("exact", "finite-difference")
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def build_steering(team_sensors: tuple[tuple[str, ...], ...], n_threats: int) -> ca.Function:
     """Compiled objective of every team and its exact gradient, in one function.
 
@@ -82,7 +83,7 @@ def _wrap_sx(x):
     return ca.atan2(ca.sin(x), ca.cos(x))
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def build_steering_step(team_sensors: tuple[tuple[str, ...], ...], n_threats: int) -> ca.Function:
     """The whole unconstrained planning step of every UAV in one compiled function.
 
@@ -206,7 +207,7 @@ class MyopicPlanner:
         self.gradient = gradient
         self.delta = as_float("delta", delta, positive=True)
         self.keep_out_margin = self.layout.step_length if keep_out_margin is None else as_float("keep_out_margin", keep_out_margin, nonnegative=True)
-        self._kernels: dict = {}
+        self._kernels: OrderedDict = OrderedDict()  # at most COMPILED_CACHE_SIZE sensor patterns
         self._safety: SafetyLayer | None = None
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> MyopicPlan:
@@ -260,6 +261,10 @@ class MyopicPlanner:
             for index, value in enumerate(fixed, start=4):
                 kernel.set(index, value)
             self._kernels[team_sensors] = kernel
+            while len(self._kernels) > COMPILED_CACHE_SIZE:
+                self._kernels.popitem(last=False)
+        else:
+            self._kernels.move_to_end(team_sensors)
         return kernel
 
     def _plan(self, P, headings, S, team_sensors, priors) -> MyopicPlan:

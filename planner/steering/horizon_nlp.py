@@ -39,6 +39,8 @@ from models.fim import hybrid_fim_sx
 from models.noise import NOISE_SIZE
 from models.objective import range_force_sx, soft_factors_sx
 
+from .nlp_geometry import escape_rows, geometry_rows, geometry_symbols
+
 log = logging.getLogger(__name__)
 
 DEFAULT_IPOPT = {
@@ -75,6 +77,7 @@ class _Problem:
     lbg: np.ndarray
     ubg: np.ndarray
     build_time: float
+    n_escape: int = 0  # rows of node 1's escape circles, between the nodes' rows and the information's
 
     @property
     def per_step_x(self) -> int:
@@ -82,24 +85,27 @@ class _Problem:
 
     @property
     def per_step_g(self) -> int:
-        return (self.n_g - 3 * self.n_teams) // self.horizon
+        return (self.n_g - 3 * self.n_teams - self.n_escape) // self.horizon
 
 
 @lru_cache(maxsize=64)
-def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_circles: tuple[int, ...], ipopt_items: tuple, keep_uavs=None, sep_pairs=None) -> _Problem:
+def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_counts: tuple, ipopt_items: tuple, keep_uavs=None, sep_pairs=None, escape_pairs=None) -> _Problem:
     """Multiple-shooting NLP with the information matrices lifted into variables.
 
     Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
     then the normalised information entries ``(a, b, c)`` of each team. Lifting the
     information keeps the Hessian of the Lagrangian block-sparse (each step's FIM depends on
-    that step's positions only), which makes each IPOPT iteration cheap. ``hard_circles``
-    names the threats whose hard circle (radius a parameter) every node keeps out of.
+    that step's positions only), which makes each IPOPT iteration cheap. ``geometry_counts``
+    (``(name, count)`` pairs of :meth:`~planner.steering.nlp_geometry.Geometry.counts`) is the
+    capacity of the hard circles, no-fly pieces and operating area, whose geometry is a
+    parameter appended to the others (:func:`~planner.steering.nlp_geometry.geometry_rows`).
     """
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
     U, N, Hn = sum(sizes), len(sizes), len(blocks)
     keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
     sep_pairs = _all_pairs(U) if sep_pairs is None else tuple(sep_pairs)
+    escape_pairs = sep_pairs if escape_pairs is None else tuple(escape_pairs)
     p0 = ca.SX.sym("uav_positions_km", U, 2)
     psi0 = ca.SX.sym("uav_headings", U)
     S_m = ca.SX.sym("emitter_estimates", N, 2)  # metres: the FIM differentiates with respect to it
@@ -112,13 +118,18 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_circles: 
     betas = ca.SX.sym("betas", N)
     centers = ca.SX.sym("threat_centers_km", n_threats, 2)
     kappas = ca.SX.sym("threat_kappas_km", n_threats)
-    hard_radii = ca.SX.sym("threat_hard_radii_km", n_threats)
     rho = ca.SX.sym("clearance_km")
-    radii = ca.SX.sym("hard_radii_km", N)
+    radii = ca.SX.sym("keep_out_radii_km", U)  # per UAV: its team's keep-out radius, with the margin the plan keeps
     min_sep = ca.SX.sym("min_separation_km")
     step = ca.SX.sym("step_length_km")
     max_turn = ca.SX.sym("max_turn")
-    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, hard_radii, rho, radii, min_sep, step, max_turn]
+    counts = dict(geometry_counts)
+    geometry = geometry_symbols(**counts)
+    escape_radii = ca.SX.sym("escape_radii_km", U)  # per UAV, the keep-out radius its escape circle clears
+    sides = ca.SX.sym("escape_sides", U)
+    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn, *geometry, escape_radii, sides]
+    ext = list(blocks) + [blocks[-1]]
+    inflation = [step * max(ext[k], ext[k + 1]) / 2 for k in range(Hn)]
 
     psi = [ca.SX.sym(f"psi_{k}", U) for k in range(Hn)]
     X = [ca.SX.sym(f"x_{k}", U) for k in range(Hn)]
@@ -153,8 +164,17 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_circles: 
         for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho)):
             info_sum[i] = info_sum[i] + weight * fim
             objective += weights[i] * m * shaping / sum(blocks)
-        for block in _clearances(X[k], Y[k], S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, hard_radii, hard_circles):
+        for block in _clearances(X[k], Y[k], S, radii, team_of, keep_uavs, sep_pairs, min_sep):
             add(block, 1.0, np.inf)
+        for expr, lo, hi in geometry_rows(X[k], Y[k], inflation[k], geometry, counts):
+            add(expr, lo, hi)
+    # Node 1 keeps its escape circles (the safety layer's certification), after every node's rows.
+    n_escape = 0
+    for expr, lo, hi in escape_rows(X[0], Y[0], psi[0], sides, p0[:, 0], p0[:, 1], step, max_turn, pairs=escape_pairs, min_sep=min_sep,
+                                    keep=keep_uavs, keep_centres=[S[int(team_of[a]), :].T for a in range(U)],
+                                    keep_radii=[escape_radii[a] for a in range(U)], symbols=geometry, counts=counts):
+        add(expr, lo, hi)
+        n_escape += int(expr.numel())
     consistent = []
     for i in range(N):
         F = info_sum[i] / scales[i]
@@ -183,6 +203,7 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], hard_circles: 
         lbg=np.array(lbg, dtype=float),
         ubg=np.array(ubg, dtype=float),
         build_time=0.0,
+        n_escape=n_escape,
     )
     object.__setattr__(problem, "build_time", time.perf_counter() - t0)
     log.info("built horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s", U, Hn, problem.n_x, problem.n_g, problem.build_time)
@@ -208,22 +229,19 @@ def _team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho)
     return out
 
 
-def _clearances(x, y, S, radii, team_of, keep_uavs, sep_pairs, min_sep, centers, hard_radii, hard_circles) -> list:
-    """The hard clearances of one node, each as ``(distance / limit)^2 >= 1``.
+def _clearances(x, y, S, radii, team_of, keep_uavs, sep_pairs, min_sep) -> list:
+    """The keep-out and separation rows of one node, each as ``(distance / limit)^2 >= 1``.
 
     Keep-out of the constrained UAVs from their team's estimate, separation of the
-    constrained pairs, and every UAV outside the hard circle of each threat in ``hard_circles``.
+    constrained pairs.
     """
     blocks = []
-    keep = [((x[j] - S[int(team_of[j]), 0]) ** 2 + (y[j] - S[int(team_of[j]), 1]) ** 2) / radii[int(team_of[j])] ** 2 for j in keep_uavs]
+    keep = [((x[j] - S[int(team_of[j]), 0]) ** 2 + (y[j] - S[int(team_of[j]), 1]) ** 2) / radii[j] ** 2 for j in keep_uavs]
     if keep:
         blocks.append(ca.vertcat(*keep))
     sep = [((x[a] - x[b]) ** 2 + (y[a] - y[b]) ** 2) / min_sep**2 for a, b in sep_pairs]
     if sep:
         blocks.append(ca.vertcat(*sep))
-    if hard_circles:
-        hard = [((x[a] - centers[l, 0]) ** 2 + (y[a] - centers[l, 1]) ** 2) / hard_radii[l] ** 2 for a in range(x.shape[0]) for l in hard_circles]
-        blocks.append(ca.vertcat(*hard))
     return blocks
 
 

@@ -362,6 +362,40 @@ class SafetyLayer:
             self._commit(sides, P1, Psi)
         return ok
 
+    def escape_sides(self, positions, headings, estimates, active=None, gps_sigma=None) -> np.ndarray:
+        """(U,) the loiter side each UAV is committed to in the current state: ``+1`` left, ``-1`` right.
+
+        The sides of the last certified step if the UAVs are where it left them; else those
+        that make the current state safe (2-SAT), else each UAV's best side alone. The
+        horizon NLP keeps its first node's escape circles on these sides
+        (:func:`planner.steering.nlp_geometry.escape_rows`).
+        """
+        P = np.asarray(positions, dtype=float)
+        H = np.asarray(headings, dtype=float)
+        S = np.asarray(estimates, dtype=float)
+        act = self._all_active(P.shape[0]) if active is None else np.asarray(active, dtype=bool)
+        tiers = self._tiers(P.shape[0], gps_sigma)
+        sides, _ = self._current_sides(P, H, S, act, self._near(P, S, act, tiers[0]), tiers)
+        return np.where(np.asarray(sides) == LEFT, 1.0, -1.0)
+
+    def state_sides(self, positions, headings, estimates, active=None) -> np.ndarray | None:
+        """(U,) sides (``+1`` left, ``-1`` right) that make a state safe, or None if none do.
+
+        With the buffers if possible, else at the exact limits. The horizon planner asks this
+        of its start's first node: the sides the NLP's escape rows then keep.
+        """
+        P = np.asarray(positions, dtype=float)
+        H = np.asarray(headings, dtype=float)
+        S = np.asarray(estimates, dtype=float)
+        act = self._all_active(P.shape[0]) if active is None else np.asarray(active, dtype=bool)
+        tiers = self._tiers(P.shape[0], None)
+        near = self._near_uncached(P, S, act, tiers[0])
+        for tier in tiers:
+            ok, sides = self._state_sides(P, H, S, act, near, tier)
+            if ok:
+                return np.where(np.asarray(sides) == LEFT, 1.0, -1.0)
+        return None
+
     # ------------------------------------------------------------------ checks
 
     def _inputs(self, positions, headings, proposed, estimates, active, proposed_positions=None):
@@ -457,6 +491,15 @@ class SafetyLayer:
         if plain:
             self._cache = (P.copy(), S[team].copy(), budget, pair_budget, act if act is self._ones else act.copy())
         return near
+
+    def _near_uncached(self, P, S, act, tier: _Tier) -> "_Near":
+        """:meth:`_near` for a state other than the flown one (the distance cache is kept as it is)."""
+        cache = self._cache
+        self._cache = None
+        try:
+            return self._near(P, S, act, tier)
+        finally:
+            self._cache = cache
 
     def _quick_far(self, P, S, act) -> bool:
         """Whether, by the distance cache alone, nothing is within reach (few array operations)."""

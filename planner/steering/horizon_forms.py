@@ -1,0 +1,191 @@
+"""The two ways the receding-horizon planner solves its NLP: what differs between them.
+
+* :class:`LiftedForm` (``solver="ipopt"``): the multiple-shooting NLP with the information
+  lifted into variables (:mod:`planner.steering.horizon_nlp`), solved by IPOPT with shifted
+  primal and dual warm starts. On this NLP IPOPT is faster than on the stage-wise form (whose
+  KKT system is larger; measured by ``benchmarks/bench_horizon_stagewise.py``).
+* :class:`StagewiseForm` (``solver="fatrop"``): the stage-wise NLP
+  (:mod:`planner.steering.stagewise_nlp`) whose structure fatrop detects and solves by a
+  Riccati recursion. fatrop takes a primal warm start only (CasADi's interface ignores
+  ``lam_x0`` / ``lam_g0``), so the shifted plan is re-rolled through the exact dynamics; a
+  solve that stopped early at a feasible point no worse than a feasible start is used.
+
+Both offer ``problem(team_sensors, constraints)``, ``start(...) -> (x0, lam_x0, lam_g0,
+warm)``, ``solve(...) -> Solution`` and ``nodes(problem, x) -> (headings (H, U), positions
+(H, U, 2))``; :class:`~planner.steering.horizon.RecedingHorizonPlanner` does the rest
+(parameters, constraint sets, acceptance of the point, fallback, certification).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .horizon_nlp import _build, _within, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
+from .kinematics import wrap_angle
+from .stagewise_nlp import ACCEPTED, BACKOFF, FATROP_STATUS, FEASIBILITY_TOL, INEQUALITY_SCALE, SUBOPTIMAL, _violation, build_stagewise
+
+
+@dataclass
+class Solution:
+    """One solve: the point, its multipliers, what the solver said, whether the plan is taken."""
+
+    x: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    status: str
+    iterations: int
+    solver_time: float
+    objective: float
+    initial_objective: float
+    accepted: bool
+    jit: bool = False
+
+
+def _shifted_headings(planner, headings) -> np.ndarray:
+    """The previous plan's per-step headings shifted by one step, from the current headings."""
+    prev_blocks = planner._previous_blocks or planner.blocks
+    node_prev, _ = planner._form_of_previous.nodes(planner._previous_problem, planner._previous[1])
+    steps_prev = step_headings(prev_blocks, planner._previous_headings, node_prev)
+    turn = steps_prev[-1] - steps_prev[-2] if len(steps_prev) > 1 else np.zeros(headings.shape[0])
+    # Shift by one step; extend to this plan's span by repeating the last turn.
+    extra = max(1, planner.span - len(steps_prev) + 1)
+    tail = steps_prev[-1] + turn * np.arange(1, extra + 1)[:, None]
+    shifted = np.concatenate([steps_prev[1:], tail])[: planner.span]
+    # Re-express the headings continuously from the current heading.
+    return headings + np.cumsum(wrap_angle(np.diff(np.concatenate([headings[None], shifted]), axis=0)), axis=0)
+
+
+class LiftedForm:
+    """IPOPT on the lifted multiple-shooting NLP."""
+
+    name = "ipopt"
+
+    def __init__(self, planner):
+        self.planner = planner
+
+    def problem(self, team_sensors, constraints):
+        pl = self.planner
+        return _build(tuple(team_sensors), pl.layout.threat_centers.shape[0], pl.blocks, pl.geometry_counts, pl._ipopt_items, *constraints)
+
+    def nodes(self, problem, x):
+        return unpack(problem, x)
+
+    def start(self, problem, P, headings, S, team_sensors, p, warm: bool):
+        pl, lay = self.planner, self.planner.layout
+        if not warm:
+            psi0, pos0 = node_states(pl.blocks, lay.step_length, P, headings, pl._rollout(P, headings, S, team_sensors))
+            return pack(problem, psi0, pos0, p), np.zeros(problem.n_x), np.zeros(problem.n_g)
+        psi0, pos0 = node_states(pl.blocks, lay.step_length, P, headings, _shifted_headings(pl, headings))
+        x0 = pack(problem, psi0, pos0, p)
+        if pl._previous_blocks != pl.blocks:  # the previous plan had other nodes: its duals do not map
+            return x0, np.zeros(problem.n_x), np.zeros(problem.n_g)
+        _, _, lam_x_prev, lam_g_prev = pl._previous
+        lam_x0 = shift_steps(lam_x_prev, problem.per_step_x, pl.blocks)
+        lam_g0 = shift_steps(lam_g_prev, problem.per_step_g, pl.blocks)
+        # The lifted-information constraints' multipliers are the gradient of log det with
+        # respect to the lifted entries: set them exactly (the normalisation moves with the
+        # prior, so shifted ones can be far off).
+        N = lay.n_teams
+        a, b, c = x0[-3 * N :].reshape(N, 3).T
+        det = a * c - b * b
+        lam_g0[-3 * N :] = np.stack([c / det, -2 * b / det, a / det], axis=1).ravel()
+        return x0, lam_x0, lam_g0
+
+    def solve(self, problem, x0, lam_x0, lam_g0, p) -> Solution:
+        lbg, ubg = turn_bounds(problem, self.planner.blocks, self.planner.layout.max_turn)
+        t1 = time.perf_counter()
+        sol = problem.solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
+        solver_time = time.perf_counter() - t1
+        stats = problem.solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        x = np.array(sol["x"]).ravel()
+        objective = -float(sol["f"])
+        feasible = _within(x, np.array(sol["g"]).ravel(), lbg, ubg)
+        f0, g0 = problem.evaluate(x0, p)
+        initial_objective = float(f0)
+        start_feasible = _within(x0, np.array(g0).ravel(), lbg, ubg)
+        accepted = bool(stats.get("success", False)) and feasible and np.isfinite(objective)
+        if not accepted and not feasible and "nfeasib" not in status:
+            status = f"{status} (infeasible point)"
+        if accepted and start_feasible and np.isfinite(initial_objective) and objective < initial_objective:
+            # An interior-point solution can end a hair below a start on the turn bounds:
+            # keep the better point, so the plan is never worse than where it started.
+            x, objective = x0, initial_objective
+            status = f"{status} (start kept)"
+        return Solution(x, np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel(), status,
+                        int(stats.get("iter_count", 0)), solver_time, objective, initial_objective, accepted)
+
+
+class StagewiseForm:
+    """fatrop on the stage-wise NLP."""
+
+    name = "fatrop"
+
+    def __init__(self, planner, solver_options: dict | None, jit: bool):
+        self.planner = planner
+        self.options = dict(solver_options or {})
+        self.jit = bool(jit)
+
+    def problem(self, team_sensors, constraints):
+        pl = self.planner
+        return build_stagewise(tuple(team_sensors), pl.blocks, pl.layout.threat_centers.shape[0], keep_uavs=tuple(constraints[0]),
+                               sep_pairs=tuple(constraints[1]), escape_pairs=tuple(constraints[2]), jit=self.jit, inequality_scale=INEQUALITY_SCALE, **dict(pl.geometry_counts))
+
+    def nodes(self, problem, x):
+        psi, pos, _ = problem.states_of(x)
+        return psi, pos
+
+    def start(self, problem, P, headings, S, team_sensors, p, warm: bool):
+        pl, lay = self.planner, self.planner.layout
+        zeros = np.zeros(problem.n_x), np.zeros(problem.n_g)
+        if not warm:
+            return (problem.from_nodes(headings, pl._rollout(P, headings, S, team_sensors)[pl._ends], p), *zeros)
+        node_psi = _shifted_headings(pl, headings)[pl._ends]
+        # A shifted plan can ask one turn more than a long node allows: clip into the bounds,
+        # then roll the states out through the exact dynamics (a dynamically feasible start).
+        limit = np.array(pl.blocks, dtype=float)[:, None] * lay.max_turn
+        u0 = np.clip(np.diff(np.concatenate([headings[None], node_psi]), axis=0), -limit, limit)
+        return (np.array(problem.rollout(u0.T, p)).ravel(), *zeros)
+
+    def solve(self, problem, x0, lam_x0, lam_g0, p) -> Solution:
+        solver = problem.solver("fatrop", self.options)
+        lbx, ubx = problem.bounds(self.planner.layout.max_turn)
+        lbg, ubg = problem.solver_bounds(BACKOFF)
+        t1 = time.perf_counter()
+        sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        solver_time = time.perf_counter() - t1
+        stats = solver.stats()
+        # The C interface returns 1 for both an acceptable point and the iteration limit; the
+        # solver's own flag tells them apart.
+        status = FATROP_STATUS.get(int(stats.get("fatrop", {}).get("return_flag", 6)), "Unknown")
+        x = np.array(sol["x"]).ravel()
+        objective = -float(sol["f"])
+        violation = _violation(np.array(sol["g"]).ravel(), problem, x, lbx, ubx)
+        if np.any((x < lbx) | (x > ubx)):
+            # fatrop relaxes its bounds by a hair: turns just beyond the limit are clipped to
+            # it and the states re-rolled, so the turn limit holds exactly.
+            x = np.clip(x, lbx, ubx)
+            violation = np.inf
+        if violation > FEASIBILITY_TOL:
+            x = problem.polish(x, p)  # states re-rolled from the controls: the dynamics hold exactly
+            f, g = problem.evaluate(x, p)
+            objective, violation = float(f), _violation(np.array(g).ravel(), problem, x, lbx, ubx)
+        initial_objective = problem.objective_value(x0, p, "fatrop")
+        feasible = violation <= FEASIBILITY_TOL and np.isfinite(objective)
+        start_violation = problem.violation(x0, p, lbx, ubx)
+        accepted = status in ACCEPTED and feasible
+        if not accepted and status in SUBOPTIMAL and feasible and (start_violation > FEASIBILITY_TOL or objective >= initial_objective):
+            # Not converged, but a feasible plan no worse than a feasible start: better than the
+            # myopic fallback.
+            accepted = True
+            status = f"{status} (feasible, accepted)"
+        if not accepted and not feasible:
+            status = f"{status} (infeasible point)"
+        if accepted and np.isfinite(initial_objective) and objective < initial_objective and start_violation <= FEASIBILITY_TOL:
+            x, objective = x0, initial_objective
+            status = f"{status} (start kept)"
+        return Solution(x, np.zeros(problem.n_x), np.zeros(problem.n_g), status, int(stats.get("iter_count", 0)), solver_time,
+                        objective, initial_objective, accepted, jit=problem.jit_used("fatrop"))

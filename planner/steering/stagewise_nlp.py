@@ -1,0 +1,540 @@
+"""The receding-horizon NLP in stage-wise form, for fatrop (structure-exploiting) or IPOPT.
+
+This builds the optimal-control problem of :func:`planner.steering.horizon_nlp._build` (same dynamics,
+objective and hard constraints) as a chain of stages, each coupled only to the next, which is
+the form fatrop's ``structure_detection="auto"`` recognises and solves with a Riccati
+recursion instead of a general sparse factorisation. The same NLP can be handed to IPOPT.
+
+Nodes and stages
+----------------
+Node 0 is the current state (parameters); node ``j = 1..H`` is reached after ``m_j`` steps
+(``blocks[j - 1]``, move blocking as in :func:`planner.horizon.default_blocks`).
+
+*Controls* (``U`` per stage, ``k = 0..H-1``): ``u_k``, the heading change of every UAV from
+node ``k`` to node ``k + 1``, bounded by ``|u_k| <= m_{k+1} * max_turn`` (simple bounds).
+
+*States* (``3U + 3N`` per node, ``j = 1..H``): east and north positions of every UAV (km),
+their headings (rad), and per team the normalised information gathered *before* the node,
+``I_j = (fim_prior + sum_{i<j} m_i Phi(p_i)) / fim_scale`` as its three entries
+``(a, b, c)`` of the symmetric 2 x 2.
+
+*Dynamics* ``s_{k+1} = F_k(s_k, u_k)``: ``psi_{k+1} = psi_k + u_k``; the positions follow the
+constant-rate arc of ``m`` chords of length ``v T``
+(``p_{k+1} = p_k + v T sum_{s=1..m} [cos, sin](psi_k + s u_k / m)``); ``I_{k+1} = I_k +
+m_k Phi(p_k) / fim_scale`` (``I_1`` is the prior).
+
+*Objective* (maximised; the solvers minimise its negative): per team
+``log det(I_H + (m_H + terminal_steps) Phi(p_H) / fim_scale)`` plus
+``w / span * sum_j m_j [-range_force + soft factors]`` at every node, as in ``_build``.
+
+*Path constraints* at node ``j`` (on ``s_j`` only), in this order:
+
+1. keep-out: ``||p - s_team||^2 / r_team^2 >= 1`` for the UAVs in ``keep_uavs``;
+2. separation: ``||p_a - p_b||^2 / d_min^2 >= 1`` for the pairs in ``sep_pairs``;
+3. hard circles (``n_circles``): ``||p - c||^2 / (r_c + e_j)^2 >= 1``, every UAV and circle;
+4. no-fly pieces (``n_nofly`` convex pieces of up to ``nofly_edges`` edges): the smooth
+   lower bound of ``max_e (n_e . p - o_e)`` ``- e_j >= margin``;
+5. operating area (``n_area`` convex pieces of up to ``area_edges`` edges, inside their
+   union): one piece gives the linear constraints ``n_e . p - o_e + margin + e_j <= 0``;
+   several give a smooth upper bound of ``min_piece max_e (n_e . p - o_e) <= -margin - e_j``.
+
+(:mod:`planner.steering.nlp_geometry`: the smooth forms, the pieces, the padding.)
+
+Every path row enters as ``(row - bound) / inequality_scale`` (:attr:`StagewiseNLP.row_scale`).
+``e_j = v T max(m_j, m_{j+1}) / 2`` inflates the geometry of families 3-5 at node ``j`` by
+half the longer of its two arcs: signed distances are 1-Lipschitz, so a path of length
+``m v T`` between two nodes that both clear by ``e`` clears everywhere (no corner cutting).
+The smooth forms are conservative: the smooth constraint satisfied implies the exact one.
+
+Geometry (circles, pieces, margins, the smoothing length) is a parameter; pieces are padded
+to the counts of the structure with inert ones (:class:`Geometry`), so a new scenario
+geometry never rebuilds. Zero pieces of a family add no constraint and no cost.
+
+Row order (what fatrop's detector needs): ``dyn_0, dyn_1, path_1, dyn_2, path_2, ...,
+dyn_{H-1}, path_{H-1}, path_H``; variable order ``u_0, s_1, u_1, s_2, ..., u_{H-1}, s_H``.
+fatrop reports ``N = H``, ``nx = [U, 3U+3N, ...]``, ``nu = [0, U, ..., U, 0]`` (``u_0``
+plays the free initial state of its first stage).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from models.fim import hybrid_fim_sx
+from models.noise import NOISE_SIZE
+from models.objective import range_force_sx, soft_factors_sx
+
+from .horizon_nlp import DEFAULT_IPOPT, KM, _all_pairs
+from .jit import compiled_nlp
+from .nlp_geometry import escape_rows, geometry_rows, geometry_symbols
+
+log = logging.getLogger(__name__)
+
+SOLVERS = ("fatrop", "ipopt")
+
+# IPOPT's options where it solves the stage-wise form: today's plus the two the horizon
+# measurements found better (AMD ordering in MUMPS; adaptive barrier update).
+STAGEWISE_IPOPT = {**DEFAULT_IPOPT, "mumps_pivot_order": 0, "mu_strategy": "adaptive"}
+
+# fatrop on the stage-wise NLP (its own defaults: tol 1e-8, constr_viol_tol 1e-4, mu_init 0.1,
+# bound_push 1e-2, lam_max 1e3). Measured on warm starts along fig1a / fig1e runs
+# (benchmarks/bench_horizon_stagewise.py): a small initial barrier keeps a warm start where it
+# is (mu_init 1e-2 -> 1e-5: 12 -> 4 iterations on the approach, 36 -> 12 on the circles);
+# zero initial equality multipliers (lam_max ~ 0: fatrop's least-squares estimate is reset)
+# beat the least-squares estimate on the circles (-30 % iterations, +0..1 on the approach);
+# constr_viol_tol 1e-6 with BACKOFF keeps returned points within 1e-6 of the true bounds.
+# fatrop has no wall-time limit: max_iter bounds a call (about 1 ms per iteration with JIT).
+STAGEWISE_FATROP = {
+    "tol": 1e-4,
+    "tol_acceptable": 1e-3,
+    "acceptable_iter": 3,
+    "constr_viol_tol": 1e-6,
+    "mu_init": 1e-5,
+    "bound_push": 1e-4,
+    "bound_frac": 1e-4,
+    "lam_max": 1e-8,
+    "max_iter": 50,
+    "print_level": 0,
+}
+
+# Path constraints enter the NLP as (row - bound) / INEQUALITY_SCALE: fatrop starts every bound
+# multiplier at 1 (it takes no dual warm start), which is then a small multiplier of the row.
+INEQUALITY_SCALE = 100.0
+# Inequalities are tightened by this much (scaled rows) for the solver, so that a point within
+# the solver's constr_viol_tol of its bounds meets the true ones (with room for the polish).
+BACKOFF = 2e-6
+
+# fatrop's IpSolverReturnFlag, in its order (stats()["fatrop"]["return_flag"]).
+FATROP_STATUS = {0: "Success", 1: "MaxIterExceeded", 2: "StopAtAcceptablePoint", 3: "LocalInfeasibility",
+                 4: "LineSearchFailed", 5: "ErrorInStepComputation", 6: "Unknown"}
+ACCEPTED = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Success", "StopAtAcceptablePoint"}
+# Statuses of a solve that stopped early; its point is used if feasible (accept_suboptimal).
+SUBOPTIMAL = {"MaxIterExceeded", "LineSearchFailed", "Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded",
+              "Restoration_Failed", "Search_Direction_Becomes_Too_Small"}
+# Largest violation accepted in a returned point (after polishing), in the units of _build's rows.
+FEASIBILITY_TOL = 1e-6
+
+
+
+
+@dataclass(frozen=True, eq=False)
+class StagewiseNLP:
+    """A built stage-wise horizon NLP: solvers, evaluation functions, sizes and index maps.
+
+    Attributes
+    ----------
+    nlp : dict
+        ``{"x", "p", "f", "g"}`` SX expressions (``f`` is the negated objective).
+    objective : casadi.Function
+        ``(x, p) -> objective`` to maximise.
+    constraints : casadi.Function
+        ``(x, p) -> g``.
+    evaluate : casadi.Function
+        ``(x, p) -> (objective, g)``.
+    rollout : casadi.Function
+        ``(controls (U, H), p) -> x``: the states that the controls lead to (exact dynamics),
+        used to build warm starts and to polish returned points.
+    terminal_information : casadi.Function
+        ``(x, p) -> (3N,)``: each team's normalised information at the end of the plan
+        (the argument of its log det).
+    lbg, ubg : (n_g,) ndarray
+        Constraint bounds (all fixed; the turn bounds are on the controls, see :meth:`bounds`).
+    row_scale : (n_g,) ndarray
+        What a row of ``g`` was divided by (``inequality_scale`` for the path constraints,
+        1 for the dynamics): ``row_scale * (g - bound)`` is in the units of ``_build``'s rows.
+    equality : list of bool
+        Which rows are equalities (the dynamics), as fatrop's detector needs.
+    n_uavs, n_teams, horizon, n_state : int
+        ``U``, ``N``, ``H`` and the state size ``3U + 3N``.
+    control_index, state_index : (H, U) and (H, 3U+3N) int ndarrays
+        Positions of ``u_k`` and ``s_{k+1}`` in ``x``.
+    dyn_rows, path_rows : list of ndarray
+        Rows of ``g`` of the dynamics ``s_{k+1} - F_k`` (k = 0..H-1) and of the path
+        constraints at node ``j`` (j = 1..H).
+    structure : dict
+        The structure key (team sensors, blocks, counts).
+    jit_requested : bool
+        Compiled callbacks were asked for.
+    jit_libraries : dict
+        Solver name -> path of its compiled callbacks, or None where compiling was not
+        possible (CasADi's virtual machine is used).
+    detected : dict or None
+        What fatrop's structure detection reported (``N``, ``nx``, ``nu``, ``ng``), after the
+        first fatrop solve of a planner.
+    build_time : float, s
+    """
+
+    nlp: dict
+    objective: ca.Function
+    constraints: ca.Function
+    evaluate: ca.Function
+    rollout: ca.Function
+    terminal_information: ca.Function
+    lbg: np.ndarray
+    ubg: np.ndarray
+    row_scale: np.ndarray
+    equality: list
+    n_uavs: int
+    n_teams: int
+    horizon: int
+    n_state: int
+    control_index: np.ndarray
+    state_index: np.ndarray
+    dyn_rows: list
+    path_rows: list
+    structure: dict
+    jit_requested: bool
+    build_time: float
+    solvers: dict = field(default_factory=dict)
+    jit_libraries: dict = field(default_factory=dict)
+    detected: dict | None = None
+
+    @property
+    def n_x(self) -> int:
+        return int(self.nlp["x"].numel())
+
+    @property
+    def n_g(self) -> int:
+        return int(self.nlp["g"].numel())
+
+    def jit_used(self, name: str) -> bool:
+        """Whether solver ``name`` calls compiled callbacks (False before it is created)."""
+        return self.jit_libraries.get(name) is not None
+
+    def bounds(self, max_turn: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(lbx, ubx)``: the turn bounds ``|u_k| <= m_{k+1} max_turn``; states are free."""
+        lbx = np.full(self.n_x, -np.inf)
+        ubx = np.full(self.n_x, np.inf)
+        c = self.structure["control_scale"]
+        for k, m in enumerate(self.structure["blocks"]):
+            lbx[self.control_index[k]] = -m * max_turn / c
+            ubx[self.control_index[k]] = m * max_turn / c
+        return lbx, ubx
+
+    def solver(self, name: str, options: dict | None = None) -> ca.Function:
+        """The ``"fatrop"`` or ``"ipopt"`` solver of this NLP (created on first use, then cached).
+
+        ``options`` override :data:`STAGEWISE_FATROP` / :data:`STAGEWISE_IPOPT`; each distinct
+        set of options is its own cached solver.
+        """
+        if name not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
+        merged = dict(STAGEWISE_FATROP if name == "fatrop" else STAGEWISE_IPOPT)
+        merged.update(options or {})
+        key = (name, tuple(sorted(merged.items())))
+        solver = self.solvers.get(key)
+        if solver is None:
+            t0 = time.perf_counter()
+            opts = {"print_time": False, "error_on_fail": False, "equality": self.equality}
+            if name == "fatrop":
+                opts.update({"structure_detection": "auto", "fatrop": merged, "expand": True})
+            else:
+                opts.update({"ipopt": merged})
+            source = self.nlp
+            if self.jit_requested:
+                if name not in self.jit_libraries:
+                    tag = hashlib.sha256(repr(self.structure).encode()).hexdigest()[:10]
+                    self.jit_libraries[name] = compiled_nlp(self.nlp, f"horizon_stagewise_{tag}_{name}", name, opts)
+                if self.jit_libraries[name] is not None:
+                    source = self.jit_libraries[name]
+                    opts.pop("expand", None)
+            solver = ca.nlpsol(f"horizon_stagewise_{name}", name, source, opts)
+            self.solvers[key] = solver
+            log.info("created %s solver on the stage-wise NLP in %.2f s", name, time.perf_counter() - t0)
+        return solver
+
+    def objective_value(self, x, p, solver: str | None = None) -> float:
+        """The objective at ``x``, through solver ``solver``'s compiled ``nlp_f`` where JIT is in use."""
+        lib = self.jit_libraries.get(solver) if solver is not None else None
+        if lib is not None:
+            f = self.solvers.get(("external", lib))
+            if f is None:
+                f = self.solvers[("external", lib)] = ca.external("nlp_f", lib)
+            return -float(f(x, p))
+        return float(self.objective(x, p))
+
+    def controls_of(self, x) -> np.ndarray:
+        """``(H, U)`` heading changes of ``x`` (rad)."""
+        return np.asarray(x, dtype=float).ravel()[self.control_index] * self.structure["control_scale"]
+
+    def states_of(self, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Node headings ``(H, U)`` (rad), positions ``(H, U, 2)`` (m) and information ``(H, N, 3)`` of ``x``."""
+        s = np.asarray(x, dtype=float).ravel()[self.state_index]
+        U = self.n_uavs
+        pos = np.stack([s[:, :U], s[:, U : 2 * U]], axis=2) * KM
+        return s[:, 2 * U : 3 * U], pos, s[:, 3 * U :].reshape(self.horizon, self.n_teams, 3)
+
+    def from_nodes(self, headings0, node_psi, p) -> np.ndarray:
+        """``x`` of node headings ``(H, U)`` flown from the current headings (exact dynamics)."""
+        controls = np.diff(np.concatenate([np.asarray(headings0, dtype=float)[None], node_psi]), axis=0)
+        return np.array(self.rollout(controls.T, p)).ravel()
+
+    def polish(self, x, p) -> np.ndarray:
+        """``x`` with its states recomputed from its controls: the dynamics hold to round-off."""
+        return np.array(self.rollout(self.controls_of(x).T, p)).ravel()
+
+    def solver_bounds(self, backoff: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(lbg, ubg)`` with every inequality tightened by ``backoff`` (scaled rows).
+
+        A solver stops with ``g`` within its ``constr_viol_tol`` of the bounds it was given;
+        with ``backoff >= constr_viol_tol`` the returned point meets the true bounds.
+        """
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        ineq = ~np.array(self.equality)
+        lbg[ineq & np.isfinite(lbg)] += backoff
+        ubg[ineq & np.isfinite(ubg)] -= backoff
+        return lbg, ubg
+
+    def violation(self, x, p, lbx=None, ubx=None) -> float:
+        """Largest violation of the true bounds at ``x``, in the units of ``_build``'s rows."""
+        return _violation(np.array(self.constraints(x, p)).ravel(), self, x, lbx, ubx)
+
+
+@lru_cache(maxsize=32)
+def build_stagewise(
+    team_sensors: tuple,
+    blocks: tuple,
+    n_threats: int,
+    *,
+    keep_uavs: tuple | None = None,
+    sep_pairs: tuple | None = None,
+    escape_pairs: tuple | None = None,
+    n_circles: int = 0,
+    n_nofly: int = 0,
+    nofly_edges: int = 0,
+    n_area: int = 0,
+    area_edges: int = 0,
+    nofly_smoothing: str = "softmax",
+    jit: bool = False,
+    inequality_scale: float = INEQUALITY_SCALE,
+    control_scale: float = 1.0,
+) -> StagewiseNLP:
+    """Build (once per structure) the stage-wise horizon NLP.
+
+    Parameters
+    ----------
+    team_sensors : tuple of tuple of str
+        Each team's sensor kinds, teams in order.
+    blocks : tuple of int
+        Steps per node (``H`` entries).
+    n_threats : int
+        Threats of the soft factors.
+    keep_uavs : tuple of int, optional
+        UAVs whose keep-out circle is a constraint (default all).
+    sep_pairs : tuple of (int, int), optional
+        UAV pairs kept ``min_separation`` apart at every node (default all).
+    escape_pairs : tuple of (int, int), optional
+        Pairs whose node-1 escape circles keep the lockstep bounds (default ``sep_pairs``;
+        none where the safety layer does not check separation).
+    n_circles, n_nofly, nofly_edges, n_area, area_edges : int
+        Padded counts of the extra geometry (:class:`~planner.steering.nlp_geometry.Geometry`);
+        0 adds nothing.
+    nofly_smoothing : {"softmax", "lse"}
+        Smooth lower bound of the no-fly max: :func:`smooth_max_lower`, or
+        ``logsumexp - tau log E``.
+    jit : bool
+        Compile the callbacks (cached on disk, :func:`jit_cache_dir`); falls back to the
+        virtual machine where no compiler works (see :meth:`StagewiseNLP.jit_used`).
+
+    Returns
+    -------
+    StagewiseNLP
+
+    Notes
+    -----
+    The parameter vector is that of :meth:`RecedingHorizonPlanner._parameters` followed by
+    :meth:`~planner.steering.nlp_geometry.Geometry.parameters`.
+    """
+    t0 = time.perf_counter()
+    if nofly_smoothing not in ("softmax", "lse"):
+        raise ValueError(f"nofly_smoothing must be 'softmax' or 'lse', got {nofly_smoothing!r}")
+    sizes = [len(s) for s in team_sensors]
+    U, N, H = sum(sizes), len(sizes), len(blocks)
+    NS = 3 * U + 3 * N
+    keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
+    sep_pairs = _all_pairs(U) if sep_pairs is None else tuple(sep_pairs)
+    escape_pairs = sep_pairs if escape_pairs is None else tuple(escape_pairs)
+    p0 = ca.SX.sym("uav_positions_km", U, 2)
+    psi0 = ca.SX.sym("uav_headings", U)
+    S_m = ca.SX.sym("emitter_estimates", N, 2)
+    S = S_m / KM
+    priors = ca.SX.sym("fim_priors", 2, 2 * N)
+    scales = ca.SX.sym("fim_scales", N)
+    weights = ca.SX.sym("shaping_weights", N)
+    tail = ca.SX.sym("terminal_steps")
+    noise = ca.SX.sym("noise", NOISE_SIZE)
+    betas = ca.SX.sym("betas", N)
+    centers = ca.SX.sym("threat_centers_km", n_threats, 2)
+    kappas = ca.SX.sym("threat_kappas_km", n_threats)
+    rho = ca.SX.sym("clearance_km")
+    radii = ca.SX.sym("keep_out_radii_km", U)  # per UAV: its team's keep-out radius, with the margin the plan keeps
+    min_sep = ca.SX.sym("min_separation_km")
+    step = ca.SX.sym("step_length_km")
+    max_turn = ca.SX.sym("max_turn")  # enters the bounds only; kept so the vector matches _build's
+    counts = {"n_circles": n_circles, "n_nofly": n_nofly, "nofly_edges": nofly_edges, "n_area": n_area, "area_edges": area_edges}
+    extra = geometry_symbols(**counts)
+    escape_radii = ca.SX.sym("escape_radii_km", U)  # per UAV, the keep-out radius its escape circle clears
+    sides = ca.SX.sym("escape_sides", U)
+    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn, *extra, escape_radii, sides]
+    p = ca.vertcat(*[ca.vec(q) for q in params])
+
+    bounds_ = np.concatenate([[0], np.cumsum(sizes)])
+    rows = [list(range(int(a), int(b))) for a, b in zip(bounds_[:-1], bounds_[1:])]
+    team_of = np.repeat(np.arange(N), sizes)
+    span = int(sum(blocks))
+    ext = list(blocks) + [blocks[-1]]
+    inflation = [step * max(ext[j], ext[j + 1]) / 2 for j in range(H)]  # node j+1 (0-based j)
+
+    u = [ca.SX.sym(f"turn_{k}", U) for k in range(H)]
+    s = [ca.SX.sym(f"state_{j + 1}", NS) for j in range(H)]
+
+    def split(state):
+        return state[:U], state[U : 2 * U], state[2 * U : 3 * U], state[3 * U :]
+
+    def fim_entries(X, Y, i):
+        P_m = KM * ca.horzcat(X, Y)[rows[i], :]
+        F = hybrid_fim_sx(P_m, S_m[i, :].T, noise, team_sensors[i])
+        return ca.vertcat(F[0, 0], F[0, 1], F[1, 1]) / scales[i]
+
+    def dynamics(k, prev, uk):
+        X, Y, PSI, INFO = prev
+        m = int(blocks[k])
+        rate = uk / m
+        Xn = X + step * sum(ca.cos(PSI + q * rate) for q in range(1, m + 1))
+        Yn = Y + step * sum(ca.sin(PSI + q * rate) for q in range(1, m + 1))
+        if k == 0:
+            INFOn = INFO
+        else:
+            INFOn = INFO + int(blocks[k - 1]) * ca.vertcat(*[fim_entries(X, Y, i) for i in range(N)])
+        return ca.vertcat(Xn, Yn, PSI + uk, INFOn)
+
+    prior_entries = ca.vertcat(*[ca.vertcat(priors[0, 2 * i], priors[0, 2 * i + 1], priors[1, 2 * i + 1]) / scales[i] for i in range(N)])
+    state0 = (p0[:, 0], p0[:, 1], psi0, prior_entries)
+
+    def path(j, state):
+        """Path constraints at node j + 1 (0-based j): list of (expr, lo, hi)."""
+        X, Y, _, _ = split(state)
+        out = []
+        if keep_uavs:
+            out.append((ca.vertcat(*[((X[a] - S[int(team_of[a]), 0]) ** 2 + (Y[a] - S[int(team_of[a]), 1]) ** 2) / radii[a] ** 2 for a in keep_uavs]), 1.0, np.inf))
+        if sep_pairs:
+            out.append((ca.vertcat(*[((X[a] - X[b]) ** 2 + (Y[a] - Y[b]) ** 2) / min_sep**2 for a, b in sep_pairs]), 1.0, np.inf))
+        out.extend(geometry_rows(X, Y, inflation[j], extra, counts, nofly_smoothing))
+        if j == 0:  # node 1 keeps its escape circles: the executed step is certifiable
+            out.extend(escape_rows(X, Y, split(state)[2], sides, p0[:, 0], p0[:, 1], step, max_turn, pairs=escape_pairs, min_sep=min_sep,
+                                   keep=keep_uavs, keep_centres=[S[int(team_of[a]), :].T for a in range(U)],
+                                   keep_radii=[escape_radii[a] for a in range(U)], symbols=extra, counts=counts))
+        return out
+
+    g, lbg, ubg, equality, row_scale = [], [], [], [], []
+    dyn_rows, path_rows = [], []
+
+    def add(expr, lo, hi, eq):
+        start = sum(int(q.numel()) for q in g)
+        if not eq and inequality_scale != 1.0:
+            # Shift to a zero bound and scale: a solver's initial bound multipliers of 1 are
+            # then small multipliers of the original rows (see the Notes).
+            ref = lo if np.isfinite(lo) else hi
+            expr = (expr - ref) / inequality_scale
+            lo, hi = lo - ref, hi - ref
+        g.append(expr)
+        n = int(expr.numel())
+        row_scale.extend([1.0 if eq else inequality_scale] * n)
+        lbg.extend([lo] * n)
+        ubg.extend([hi] * n)
+        equality.extend([eq] * n)
+        return np.arange(start, start + n)
+
+    objective = ca.SX(0)
+    finals = []
+    for k in range(H):
+        prev = state0 if k == 0 else split(s[k - 1])
+        dyn_rows.append(add(s[k] - dynamics(k, prev, control_scale * u[k]), 0.0, 0.0, True))
+        if k >= 1:
+            idx = [add(e, lo, hi, False) for e, lo, hi in path(k - 1, s[k - 1])]
+            path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
+    idx = [add(e, lo, hi, False) for e, lo, hi in path(H - 1, s[H - 1])]
+    path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
+
+    for j in range(H):
+        X, Y, _, INFO = split(s[j])
+        Pk = ca.horzcat(X, Y)
+        m = int(blocks[j])
+        for i in range(N):
+            others = [r for r in range(U) if r not in rows[i]]
+            other = Pk[others, :] if others else ca.SX(0, 2)
+            P_i = Pk[rows[i], :]
+            shaping = -range_force_sx(P_i, S[i, :].T, betas[i]) + soft_factors_sx(P_i, centers, kappas, other, rho)
+            objective += weights[i] * m * shaping / span
+        if j == H - 1:
+            for i in range(N):
+                final = INFO[3 * i : 3 * i + 3] + (m + tail) * fim_entries(X, Y, i)
+                finals.append(final)
+                objective += ca.log(final[0] * final[2] - final[1] ** 2)
+
+    x = ca.vertcat(*[ca.vertcat(u[k], s[k]) for k in range(H)])
+    g = ca.vertcat(*g)
+    nlp = {"x": x, "p": p, "f": -objective, "g": g}
+    per = U + NS
+    control_index = np.array([[k * per + a for a in range(U)] for k in range(H)])
+    state_index = np.array([[k * per + U + a for a in range(NS)] for k in range(H)])
+
+    # Rollout: the states that given controls lead to (same dynamics, evaluated forward).
+    ctrl = ca.SX.sym("controls", U, H)
+    xs, prev = [], state0
+    for k in range(H):
+        nxt = dynamics(k, prev, ctrl[:, k])
+        xs += [ctrl[:, k] / control_scale, nxt]
+        prev = split(nxt)
+    rollout = ca.Function("horizon_stagewise_rollout", [ctrl, p], [ca.vertcat(*xs)], ["controls", "p"], ["x"])
+
+    structure = {"team_sensors": team_sensors, "blocks": tuple(blocks), "n_threats": n_threats, "keep_uavs": keep_uavs,
+                 "sep_pairs": sep_pairs, "escape_pairs": escape_pairs, "n_circles": n_circles, "n_nofly": n_nofly,
+                 "nofly_edges": nofly_edges, "n_area": n_area, "area_edges": area_edges, "nofly_smoothing": nofly_smoothing,
+                 "inequality_scale": inequality_scale, "control_scale": control_scale}
+    problem = StagewiseNLP(
+        nlp=nlp,
+        objective=ca.Function("horizon_stagewise_objective", [x, p], [objective], ["x", "p"], ["objective"]),
+        constraints=ca.Function("horizon_stagewise_constraints", [x, p], [g], ["x", "p"], ["g"]),
+        evaluate=ca.Function("horizon_stagewise_evaluate", [x, p], [objective, g], ["x", "p"], ["objective", "g"]),
+        rollout=rollout,
+        terminal_information=ca.Function("horizon_stagewise_terminal_information", [x, p], [ca.vertcat(*finals)], ["x", "p"], ["information"]),
+        lbg=np.array(lbg, dtype=float),
+        ubg=np.array(ubg, dtype=float),
+        row_scale=np.array(row_scale),
+        equality=equality,
+        n_uavs=U,
+        n_teams=N,
+        horizon=H,
+        n_state=NS,
+        control_index=control_index,
+        state_index=state_index,
+        dyn_rows=dyn_rows,
+        path_rows=path_rows,
+        structure=structure,
+        jit_requested=bool(jit),
+        build_time=0.0,
+    )
+    object.__setattr__(problem, "build_time", time.perf_counter() - t0)
+    log.info("built stage-wise horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s",
+             U, H, problem.n_x, problem.n_g, problem.build_time)
+    return problem
+
+
+
+def _violation(g, nlp: StagewiseNLP, x, lbx=None, ubx=None) -> float:
+    """Largest bound violation of ``g`` (unscaled rows) and of ``x``; inf where not finite."""
+    x = np.asarray(x, dtype=float).ravel()
+    if not (np.all(np.isfinite(g)) and np.all(np.isfinite(x))):
+        return np.inf
+    worst = float(np.max(nlp.row_scale * np.maximum(nlp.lbg - g, g - nlp.ubg), initial=0.0))
+    if lbx is not None:
+        worst = max(worst, float(np.max(np.maximum(lbx - x, x - ubx), initial=0.0)))
+    return worst

@@ -144,6 +144,8 @@ def simulate(
         "steps": steps,
         "gradient": gradient,
         "horizon": getattr(loop.planner, "horizon", horizon) if mode == "horizon" else None,
+        "solver": getattr(loop.planner, "solver", None) if mode == "horizon" else None,
+        "jit": bool(getattr(loop.planner, "jit_used", False)) if mode == "horizon" else None,
         "information": scenario.information,
         "loss": loss,
         "events": [event_to_dict(e) for e in scenario.events],

@@ -15,7 +15,7 @@ import numpy as np
 from ..allocation import allocate, first_combination, is_permissible
 from ..estimation import HybridMLE
 from ..scenario import Team
-from ..steering import MyopicPlanner, RecedingHorizonPlanner
+from ..steering import MyopicPlanner
 
 
 @dataclass
@@ -102,18 +102,6 @@ def planner_like(planner, scenario):
     # type(planner): a subclass keeps its own behaviour (same constructor assumed).
     if isinstance(planner, MyopicPlanner):
         return type(planner)(scenario, gradient=planner.gradient, delta=planner.delta, keep_out_margin=planner.keep_out_margin)
-    if isinstance(planner, RecedingHorizonPlanner):
-        return type(planner)(
-            scenario,
-            horizon=planner.horizon,
-            gradient=planner.myopic.gradient,
-            min_separation=planner.min_separation,
-            hard_threats=planner.hard_threats,
-            warm_start=planner.warm_start,
-            blocks=planner.blocks,
-            terminal_steps=planner.terminal_steps,
-            ipopt_options=dict(planner._ipopt_items),
-        )
     raise TypeError(f"cannot rebuild a {type(planner).__name__} for the remaining UAVs")
 
 

@@ -1,10 +1,21 @@
-"""Receding-horizon planner: the NLP of :mod:`planner.steering.horizon_nlp` re-solved every step.
+"""Receding-horizon planner: a multi-step NLP re-solved every step, its first step flown.
 
-Each call plans ``H`` nodes for every UAV (:mod:`planner.steering.horizon_nlp`), warm-started
-from the previous solution shifted by one step (primal and duals); the first call, and any
-after a failure, starts from the myopic rollout. Only the first step is executed. If IPOPT
-fails, returns an infeasible point, or a point worse than its start, the step falls back to
-the myopic step and says so.
+Each call plans ``H`` nodes for every UAV, warm-started from the previous solution shifted
+by one step; the first call, and any after a failure, starts from the myopic rollout. The
+NLP is solved in one of two forms (:mod:`planner.steering.horizon_forms`):
+
+* ``solver="fatrop"`` (default): the stage-wise NLP of :mod:`planner.steering.stagewise_nlp`,
+  solved by fatrop's Riccati recursion, optionally with its callbacks compiled (``jit``);
+* ``solver="ipopt"``: the lifted multiple-shooting NLP of :mod:`planner.steering.horizon_nlp`,
+  solved by IPOPT with primal and dual warm starts.
+
+Both carry every hard constraint of the scenario at every node: turn rate and speed (the
+dynamics), the keep-out circles, the separation, hard threat circles, no-fly zones and the
+operating area (:mod:`planner.steering.nlp_geometry`), and at the first node the escape
+circles the safety layer certifies, so that a converged plan's first step is certifiable.
+Only the first step is executed; if the solver fails, returns an infeasible point or a
+point worse than its start, or the safety layer does not certify the step, the step falls
+back to the certified myopic step and says so.
 
 What the objective's terms stand for: the information gathered so far, plus every planned
 measurement with the allocation in force, plus ``M`` (``terminal_steps``, default three
@@ -13,6 +24,9 @@ the range force of eq. (8) and the soft factors of eq. (19), averaged over the p
 steps and weighted by ``w``, the planned share of the information (so that, as
 information accumulates, they keep the weight relative to log det that they have in the
 paper's one-step objective).
+
+Adaptive effort (``circle_horizon``): while every team circles its emitter, nothing far
+ahead changes the plan much; a shorter horizon then plans the same first step for less.
 """
 
 from __future__ import annotations
@@ -27,25 +41,15 @@ from models._checks import as_float
 from models.fim import build_fim
 
 from ..scenario.layout import check_plan_inputs, layout_of
-from .horizon_nlp import (
-    DEFAULT_IPOPT,
-    KM,
-    _all_pairs,
-    _build,
-    _Problem,
-    _within,
-    default_blocks,
-    node_states,
-    pack,
-    shift_steps,
-    step_headings,
-    turn_bounds,
-    unpack,
-)
+from .horizon_forms import LiftedForm, StagewiseForm
+from .horizon_nlp import DEFAULT_IPOPT, KM, _all_pairs, _build, default_blocks, pack
 from .kinematics import keep_out_step, wrap_angle
 from .myopic import MyopicPlanner
+from .nlp_geometry import geometry_of
+from .safety import BUFFER, LEFT, RIGHT, turn_centres
+from .stagewise_nlp import SOLVERS, build_stagewise
 
-__all__ = ["DEFAULT_IPOPT", "HorizonPlan", "RecedingHorizonPlanner", "default_blocks"]
+__all__ = ["DEFAULT_IPOPT", "SOLVERS", "HorizonPlan", "RecedingHorizonPlanner", "default_blocks"]
 
 log = logging.getLogger(__name__)
 
@@ -60,16 +64,17 @@ class HorizonPlan:
         Next waypoints (the first step of the plan, or of the myopic fallback).
     headings : (U,) ndarray, rad
     trajectory : (H, U, 2) ndarray, m
-        The whole planned horizon.
+        The planned nodes (NaN beyond the first on a fallback step).
     heading_trajectory : (H, U) ndarray, rad
     success : bool
-        IPOPT converged to a feasible point no worse than its start.
+        The solver's point was accepted (converged, or stopped early at a feasible point no
+        worse than its start).
     status : str
-        IPOPT's return status (or the reason the plan was rejected).
+        The solver's return status (or the reason the plan was rejected).
     solve_time : float, s
         Wall time of the whole planning call.
     solver_time : float, s
-        Wall time inside IPOPT.
+        Wall time inside the solver.
     iterations : int
     fallback : bool
         The executed step is the myopic step.
@@ -83,6 +88,12 @@ class HorizonPlan:
     safety_changed, unsafe : (U,) bool ndarray
         From :meth:`RecedingHorizonPlanner.plan`: UAVs whose heading the safety layer
         replaced (fallback steps), and UAVs it found no admissible heading for.
+    solver : str
+        ``"fatrop"`` or ``"ipopt"``.
+    jit : bool
+        The NLP's callbacks were compiled code.
+    nodes : int
+        Planned nodes of this call (``horizon``, or ``circle_horizon`` while circling).
     """
 
     positions: np.ndarray
@@ -102,16 +113,29 @@ class HorizonPlan:
     singular: np.ndarray
     safety_changed: np.ndarray | None = None
     unsafe: np.ndarray | None = None
+    solver: str = "fatrop"
+    jit: bool = False
+    nodes: int = 0
 
 
 class RecedingHorizonPlanner:
-    """Multi-step D-optimal planner for every team, solved by IPOPT and re-planned every step.
+    """Multi-step D-optimal planner for every team, re-planned every step.
 
     Parameters
     ----------
     scenario : Scenario
     horizon : int
-        Planned steps H (default 20).
+        Planned nodes H (default 20).
+    solver : {"fatrop", "ipopt"}
+        fatrop on the stage-wise NLP (default), or IPOPT on the lifted NLP.
+    solver_options : dict, optional
+        Overrides of the chosen solver's options (fatrop:
+        :data:`~planner.steering.stagewise_nlp.STAGEWISE_FATROP`; IPOPT:
+        :data:`DEFAULT_IPOPT`), e.g. ``{"max_iter": 1}`` to inject failures.
+    jit : bool
+        fatrop only: compile the NLP's callbacks with the system C compiler (once per NLP
+        structure, cached on disk under ``~/.cache/uavplan/jit`` or ``$UAVPLAN_JIT_CACHE``);
+        without a working compiler the virtual machine is used and plans say so (``jit``).
     gradient : {"exact", "finite-difference"}
         Gradient of the myopic planner used for the initial rollout and the fallback.
     min_separation : float, optional
@@ -121,7 +145,7 @@ class RecedingHorizonPlanner:
         Also make every threat a hard keep-out circle of radius kappa (soft factors stay).
         Threats with a ``hard_radius`` are hard circles of that radius in any case.
     warm_start : bool
-        Start each solve from the previous solution shifted by one step (primal and duals).
+        Start each solve from the previous solution shifted by one step.
     blocks : sequence of int, optional
         Steps per planning node, the first 1; default :func:`default_blocks` (``(1,) * H``
         plans every step).
@@ -129,8 +153,22 @@ class RecedingHorizonPlanner:
         Measurements counted at the final node for the mission beyond the horizon; default
         three times the planned span.
     ipopt_options : dict, optional
-        Overrides of the IPOPT options (e.g. ``{"max_iter": 1}`` to inject failures,
-        ``{"max_wall_time": 0.05}`` for a time-out).
+        Overrides of IPOPT's options (:data:`DEFAULT_IPOPT`): of the solver with
+        ``solver="ipopt"`` (as ``solver_options``), of the rescue with fatrop.
+    circle_horizon : int, optional
+        Adaptive effort: plan ``circle_horizon`` nodes (:func:`default_blocks`) instead of
+        ``horizon`` while every UAV is within ``circle_distance`` (m) of its team's keep-out
+        circle. Plans then have that many nodes.
+    circle_distance : float, m
+    constraint_set : {"all", "adaptive"}, optional
+        ``"all"``: every keep-out and pair at every node, one NLP structure for the run (one
+        JIT compilation); ``"adaptive"``: only those the plan can reach (rebuilt when that
+        changes). Default ``"all"`` for fatrop, ``"adaptive"`` for IPOPT.
+    rescue : bool
+        fatrop only: a solve that fails is retried once by IPOPT on the lifted NLP, from the
+        same start, before the step falls back to the myopic step. fatrop has no
+        feasibility restoration; IPOPT's recovers most starts fatrop cannot (plans say which
+        solver gave them, ``solver``).
     """
 
     def __init__(
@@ -138,6 +176,9 @@ class RecedingHorizonPlanner:
         scenario,
         horizon: int = 20,
         *,
+        solver: str = "fatrop",
+        solver_options: dict | None = None,
+        jit: bool = False,
         gradient: str = "exact",
         min_separation: float | None = None,
         hard_threats: bool = False,
@@ -145,19 +186,39 @@ class RecedingHorizonPlanner:
         blocks=None,
         terminal_steps: float | None = None,
         ipopt_options: dict | None = None,
+        circle_horizon: int | None = None,
+        circle_distance: float = 3000.0,
+        constraint_set: str | None = None,
+        rescue: bool = True,
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         self.min_separation = scenario.min_separation if min_separation is None else as_float("min_separation", min_separation, nonnegative=True)
-        if ipopt_options is not None and not isinstance(ipopt_options, dict):
-            raise TypeError(f"ipopt_options must be a dict, got {type(ipopt_options).__name__}")
-        for name, flag in (("hard_threats", hard_threats), ("warm_start", warm_start)):
+        for name, options in (("solver_options", solver_options), ("ipopt_options", ipopt_options)):
+            if options is not None and not isinstance(options, dict):
+                raise TypeError(f"{name} must be a dict, got {type(options).__name__}")
+        for name, flag in (("hard_threats", hard_threats), ("warm_start", warm_start), ("jit", jit), ("rescue", rescue)):
             if not isinstance(flag, (bool, np.bool_)):
                 raise TypeError(f"{name} must be True or False, got {type(flag).__name__} {flag!r}")
+        if jit and solver != "fatrop":
+            raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
+        if constraint_set is None:
+            constraint_set = "all" if solver == "fatrop" else "adaptive"
+        if constraint_set not in ("all", "adaptive"):
+            raise ValueError(f"constraint_set must be 'all' or 'adaptive', got {constraint_set!r}")
         self.scenario = scenario
         self.horizon = int(horizon)
+        self._settings = dict(horizon=horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient,
+                              min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
+                              terminal_steps=terminal_steps, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
+                              circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue)
+        self.solver = solver
+        self.jit = bool(jit)
+        self.constraint_set = constraint_set
         if blocks is None:
             blocks = default_blocks(self.horizon)
         try:
@@ -166,28 +227,62 @@ class RecedingHorizonPlanner:
             raise TypeError(f"blocks must be a sequence of {self.horizon} whole step counts, got {blocks!r}") from exc
         if isinstance(blocks, str) or len(blocks) != self.horizon or blocks[0] != 1 or any(b < 1 for b in blocks):
             raise ValueError(f"blocks must give {self.horizon} whole step counts >= 1, the first 1, got {blocks!r}")
-        self.blocks = blocks
-        self.span = int(sum(blocks))
-        self._ends = np.cumsum(blocks) - 1  # step index (0-based) at which each node ends
+        self._full = self._config(blocks)
+        self._reduced = None
+        if circle_horizon is not None:
+            if isinstance(circle_horizon, bool) or not isinstance(circle_horizon, (int, np.integer)) or not 1 <= circle_horizon <= horizon:
+                raise ValueError(f"circle_horizon must be a whole number in [1, horizon], got {circle_horizon!r}")
+            self._reduced = self._config(default_blocks(int(circle_horizon)))
+        self.circle_horizon = None if circle_horizon is None else int(circle_horizon)
+        self.circle_distance = as_float("circle_distance", circle_distance, nonnegative=True)
+        self._use(self._full)
         self.hard_threats = bool(hard_threats)
         self.warm_start = bool(warm_start)
         self.terminal_steps = 3.0 * self.span if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
+        self._fixed_terminal = terminal_steps is not None
+        self.geometry = geometry_of(scenario, hard_threats=self.hard_threats)
+        counts = self.geometry.counts()
+        self.geometry_counts = tuple(sorted(counts.items()))
+        self._geometry_p = self.geometry.parameters(**counts)
         options = dict(DEFAULT_IPOPT)
         options.update(ipopt_options or {})
+        if solver == "ipopt":
+            options.update(solver_options or {})
+            self._form = LiftedForm(self)
+        else:
+            self._form = StagewiseForm(self, solver_options, self.jit)
+        self._rescue = LiftedForm(self) if solver == "fatrop" and rescue else None
+        self.rescue = self._rescue is not None
         self._ipopt_items = tuple(sorted(options.items()))
-        self._previous = None  # ((team_sensors, constraints), x, lam_x, lam_g) of the last successful solve
+        self._previous = None  # ((team_sensors, constraints), x, lam_x, lam_g) of the last accepted solve
+        self._previous_problem = self._previous_blocks = self._previous_headings = self._form_of_previous = None
         self._constraints = None  # (keep_uavs, sep_pairs) in force
+        self._team_sensors_now = None
         self.builds = 0
+        self.jit_used = False  # the last solve ran compiled callbacks
 
-    def _hard_radii(self) -> np.ndarray:
-        """(T,) m: each threat's hard circle in the NLP (kappa with ``hard_threats``), plus one step for the chords."""
-        radii = np.array([t.hard_radius or 0.0 for t in self.scenario.threats], dtype=float)
-        if self.hard_threats:
-            radii = np.maximum(radii, self.layout.threat_kappas)
-        return np.where(radii > 0, radii + self.layout.step_length, 0.0)
+    def for_scenario(self, scenario) -> "RecedingHorizonPlanner":
+        """A planner of the same settings for another scenario (the closed loop's re-plans after a UAV is lost)."""
+        return type(self)(scenario, **self._settings)
 
-    def _hard_circles(self) -> tuple[int, ...]:
-        return tuple(int(l) for l in np.flatnonzero(self._hard_radii() > 0))
+    # ------------------------------------------------------------------ configuration
+
+    @staticmethod
+    def _config(blocks) -> tuple:
+        blocks = tuple(blocks)
+        return blocks, len(blocks), np.cumsum(blocks) - 1, int(sum(blocks))
+
+    def _use(self, config) -> None:
+        # The nodes in use (``horizon`` stays the configured number); _ends: the step index
+        # (0-based) at which each node ends.
+        self.blocks, self._nodes, self._ends, self.span = config
+
+    def circling(self, P, S) -> bool:
+        """Every UAV is within ``circle_distance`` of its team's keep-out circle."""
+        lay = self.layout
+        radii = (lay.hard_radii + self.myopic.keep_out_margin)[lay.team_of_uav]
+        gap = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
+        return bool(np.all(gap <= self.circle_distance))
 
     def discard_plan(self) -> None:
         """The last plan was not flown (its first step failed certification): do not warm-start from it."""
@@ -197,32 +292,52 @@ class RecedingHorizonPlanner:
         """Forget the previous solution: the next call starts cold from the myopic rollout."""
         self._previous = None
         self._constraints = None
+        self._use(self._full)
 
-    def problem(self, team_sensors, constraints=None) -> _Problem:
+    def problem(self, team_sensors, constraints=None):
         """The compiled NLP for one sensor pattern and constraint set (built on first use, then cached).
 
-        ``constraints`` is ``(keep_uavs, sep_pairs)``: the UAVs whose keep-out and the pairs
-        whose separation the NLP constrains (default: the set in force, else all).
+        ``constraints`` is ``(keep_uavs, sep_pairs, escape_pairs)``: the UAVs whose keep-out
+        and the pairs whose separation the NLP constrains, and the pairs whose escape circles
+        it keeps apart at node 1 (default: the set in force, else all). The
+        result is a :class:`~planner.steering.stagewise_nlp.StagewiseNLP` (fatrop) or the
+        lifted NLP (IPOPT).
         """
         if constraints is None:
-            constraints = self._constraints or (tuple(range(self.layout.n_uavs)), _all_pairs(self.layout.n_uavs))
-        info = _build.cache_info()
-        problem = _build(tuple(team_sensors), self.layout.threat_centers.shape[0], self.blocks, self._hard_circles(),
-                         self._ipopt_items, *constraints)
-        if _build.cache_info().misses > info.misses:
+            constraints = self._constraints or self._all_constraints()
+        if len(constraints) == 2:
+            constraints = (*constraints, self._escape_pairs(constraints[1]))
+        builder = build_stagewise if self.solver == "fatrop" else _build
+        info = builder.cache_info()
+        problem = self._form.problem(tuple(team_sensors), constraints)
+        if builder.cache_info().misses > info.misses:
             self.builds += 1
         return problem
 
-    def _constraint_set(self, P, S) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
-        """Keep-out and separation constraints the plan can possibly touch.
+    def _all_constraints(self):
+        U = self.layout.n_uavs
+        sep = _all_pairs(U) if self.min_separation > 0 else ()
+        return tuple(range(U)), sep, self._escape_pairs(sep)
 
-        Over the planned span a UAV moves at most ``span * v T``; a keep-out or a pair that
-        is farther than that (twice that, for a pair) beyond its limit cannot become active.
-        The set in force is kept while it covers what is needed (so it rarely changes and
-        the solver is rarely rebuilt); otherwise it is recomputed with a 50 % reach margin.
+    def _escape_pairs(self, sep_pairs) -> tuple:
+        """The separated pairs whose escape circles node 1 keeps apart: all, where the safety layer checks separation."""
+        safety = self.myopic.safety
+        return tuple(sep_pairs) if safety.enforcing and safety.s > 0 else ()
+
+    def _constraint_set(self, P, S) -> tuple:
+        """Keep-out and separation constraints of the NLP.
+
+        ``"all"``: every UAV and pair. ``"adaptive"``: those the plan can possibly touch. Over
+        the planned span a UAV moves at most ``span * v T``; a keep-out or a pair that is
+        farther than that (twice that, for a pair) beyond its limit cannot become active. The
+        set in force is kept while it covers what is needed (so it rarely changes and the
+        solver is rarely rebuilt); otherwise it is recomputed with a 50 % reach margin.
         """
+        if self.constraint_set == "all":
+            self._constraints = self._all_constraints()
+            return self._constraints
         lay = self.layout
-        reach = self.span * lay.step_length
+        reach = self._full[3] * lay.step_length
         radii = (lay.hard_radii + self.myopic.keep_out_margin)[lay.team_of_uav]
         to_centre = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
         gaps = np.linalg.norm(P[:, None] - P[None], axis=-1) - self.min_separation
@@ -230,13 +345,15 @@ class RecedingHorizonPlanner:
         keep_needed = {j for j in range(lay.n_uavs) if to_centre[j] <= reach}
         sep_needed = {(a, b) for a, b in pairs if gaps[a, b] <= 2 * reach} if self.min_separation > 0 else set()
         if self._constraints is not None:
-            keep, sep = self._constraints
+            keep, sep, _ = self._constraints
             if keep_needed <= set(keep) and sep_needed <= set(sep):
                 return self._constraints
         keep = tuple(j for j in range(lay.n_uavs) if to_centre[j] <= 1.5 * reach)
         sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach) if self.min_separation > 0 else ()
-        self._constraints = (keep, sep)
+        self._constraints = (keep, sep, self._escape_pairs(sep))
         return self._constraints
+
+    # ------------------------------------------------------------------ planning
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> HorizonPlan:
         """Plan H steps for every UAV and return the first, certified by the safety layer.
@@ -276,12 +393,18 @@ class RecedingHorizonPlanner:
         return replace(plan, positions=safe.positions, headings=safe.headings, trajectory=trajectory, heading_trajectory=heading_traj,
                        status=status, safety_changed=safe.changed, unsafe=safe.unsafe)
 
-    def _parameters(self, P, headings, S, priors) -> np.ndarray:
+    def _parameters(self, P, headings, S, priors, sides=None) -> np.ndarray:
+        """The NLP's parameter vector (same for both forms): state, information, weights, limits, geometry, sides.
+
+        ``sides`` (U,) ``+1`` / ``-1``: the loiter side of each UAV's escape circle at node 1
+        (default: the sides the current state is committed to).
+        """
         lay = self.layout
+        terminal = self.terminal_steps if self._fixed_terminal else 3.0 * self.span
         # Normalise each team's information by its prior's scale (or one step's, with no
         # prior) so the lifted entries are O(1); log det only shifts by a constant.
         planned = np.array(
-            [(self.span + self.terminal_steps) * np.trace(np.array(build_fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector))) for i, sl in enumerate(lay.slices)]
+            [(self.span + terminal) * np.trace(np.array(build_fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector))) for i, sl in enumerate(lay.slices)]
         )
         gathered = np.array([np.trace(prior) for prior in priors])
         scales = np.where(gathered > 0, gathered, np.maximum(planned, 1e-300))
@@ -290,6 +413,12 @@ class RecedingHorizonPlanner:
         # same share, so they keep the balance they have in the paper's one-step objective.
         weights = planned / np.maximum(planned + gathered, 1e-300)
         prior_block = np.concatenate(list(priors), axis=1)
+        if sides is None:
+            sides = self.myopic.safety.escape_sides(P, headings, S)
+        keep_out, escape = self._escape_radii(P, headings, S, sides)
+        # The separation kept by the NLP: the scenario's plus the safety layer's first buffer
+        # and a metre for the solver's tolerance, so a converged plan certifies.
+        separation = self.min_separation + 2.0 * BUFFER if self.min_separation > 0 else 1e-3
         parts = [
             P / KM,
             headings,
@@ -297,19 +426,37 @@ class RecedingHorizonPlanner:
             prior_block,
             scales,
             weights,
-            np.array([self.terminal_steps]),
+            np.array([terminal]),
             lay.noise_vector,
             lay.betas,
             lay.threat_centers / KM,
             lay.threat_kappas / KM,
-            self._hard_radii() / KM,
             np.array([lay.clearance / KM]),
-            (lay.hard_radii + self.myopic.keep_out_margin) / KM,
-            np.array([max(self.min_separation, 1e-3) / KM]),
+            keep_out / KM,
+            np.array([separation / KM]),
             np.array([lay.step_length / KM]),
             np.array([lay.max_turn]),
         ]
-        return np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
+        base = np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
+        return np.concatenate([base, self._geometry_p, escape / KM, sides])
+
+    def _escape_radii(self, P, headings, S, sides) -> tuple[np.ndarray, np.ndarray]:
+        """Per UAV, m: the keep-out radius its nodes keep, and the one its node-1 escape circle clears.
+
+        Nodes keep the team's keep-out radius plus the planners' margin; the escape circle
+        (see :func:`~planner.steering.nlp_geometry.escape_rows`) the radius plus the buffer
+        (the safety layer's exact tier). Where the UAV's current loiter circles are already
+        closer (the estimate moved), neither asks more than they keep (the escape circle: the
+        one on its side; the nodes: the farther one), so that loitering meets the rows and the
+        NLP has a solution.
+        """
+        lay = self.layout
+        safety = self.myopic.safety
+        centres, _ = turn_centres(P, headings, safety.R, safety.phi)
+        now = np.linalg.norm(centres - S[lay.team_of_uav][:, None], axis=-1) - safety.R - 0.5 * BUFFER  # (U, 2)
+        mine = now[np.arange(lay.n_uavs), np.where(np.asarray(sides) > 0, LEFT, RIGHT)]
+        hard = lay.hard_radii[lay.team_of_uav]
+        return np.minimum(hard + self.myopic.keep_out_margin, now.max(axis=1)), np.minimum(hard + BUFFER, mine)
 
     def _rollout(self, P, headings, S, team_sensors) -> np.ndarray:
         """Per-step headings (span, U) of the myopic planner flown over the horizon, estimates held."""
@@ -324,80 +471,45 @@ class RecedingHorizonPlanner:
             psi[k] = headings
         return psi
 
-    def _start_point(self, problem: _Problem, P, headings, S, team_sensors, p, constraints):
-        """``(x0, lam_x0, lam_g0, warm)``: the shifted previous solution, or the myopic rollout."""
-        lay = self.layout
-        U = lay.n_uavs
-        # The variables and constraints depend on the constraint set only, so a plan made under
-        # another sensor allocation is still a valid warm start (its information multipliers
-        # are recomputed below).
-        warm = self.warm_start and self._previous is not None and self._previous[0][1] == constraints
-        if not warm:
-            psi0, pos0 = node_states(self.blocks, lay.step_length, P, headings, self._rollout(P, headings, S, team_sensors))
-            return pack(problem, psi0, pos0, p), np.zeros(problem.n_x), np.zeros(problem.n_g), False
-        _, x_prev, lam_x_prev, lam_g_prev = self._previous
-        node_prev, _ = unpack(problem, x_prev)
-        steps_prev = step_headings(self.blocks, self._previous_headings, node_prev)
-        # Shift by one step; extend the last step by repeating its turn.
-        turn = steps_prev[-1] - steps_prev[-2] if self.span > 1 else np.zeros(U)
-        shifted = np.concatenate([steps_prev[1:], (steps_prev[-1] + turn)[None]])
-        # Re-express the headings continuously from the current heading.
-        shifted = headings + np.cumsum(wrap_angle(np.diff(np.concatenate([headings[None], shifted]), axis=0)), axis=0)
-        psi0, pos0 = node_states(self.blocks, lay.step_length, P, headings, shifted)
-        x0 = pack(problem, psi0, pos0, p)
-        lam_x0 = shift_steps(lam_x_prev, problem.per_step_x, self.blocks)
-        lam_g0 = shift_steps(lam_g_prev, problem.per_step_g, self.blocks)
-        # The lifted-information constraints' multipliers are the gradient of log det
-        # with respect to the lifted entries: set them exactly (the normalisation moves
-        # with the prior, so shifted ones can be far off).
-        a, b, c = x0[-3 * lay.n_teams :].reshape(lay.n_teams, 3).T
-        det = a * c - b * b
-        lam_g0[-3 * lay.n_teams :] = np.stack([c / det, -2 * b / det, a / det], axis=1).ravel()
-        return x0, lam_x0, lam_g0, True
-
-    def _solve(self, problem: _Problem, x0, lam_x0, lam_g0, p, lbg, ubg) -> dict:
-        """One IPOPT solve and the checks of its point: accepted, or why not."""
-        t1 = time.perf_counter()
-        sol = problem.solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
-        solver_time = time.perf_counter() - t1
-        stats = problem.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        x = np.array(sol["x"]).ravel()
-        objective = -float(sol["f"])
-        feasible = _within(x, np.array(sol["g"]).ravel(), lbg, ubg)
-        f0, g0 = problem.evaluate(x0, p)
-        initial_objective = float(f0)
-        start_feasible = _within(x0, np.array(g0).ravel(), lbg, ubg)
-        accepted = bool(stats.get("success", False)) and feasible and np.isfinite(objective)
-        if not accepted and not feasible and "nfeasib" not in status:
-            status = f"{status} (infeasible point)"
-        if accepted and start_feasible and np.isfinite(initial_objective) and objective < initial_objective:
-            # An interior-point solution can end a hair below a start on the turn bounds:
-            # keep the better point, so the plan is never worse than where it started.
-            x, objective = x0, initial_objective
-            status = f"{status} (start kept)"
-        return dict(
-            x=x, lam_x=np.array(sol["lam_x"]).ravel(), lam_g=np.array(sol["lam_g"]).ravel(), status=status,
-            iterations=int(stats.get("iter_count", 0)), solver_time=solver_time, objective=objective,
-            initial_objective=initial_objective, accepted=accepted,
-        )
-
     def _plan(self, P, headings, S, team_sensors, priors) -> HorizonPlan:
         t0 = time.perf_counter()
         lay = self.layout
-        U, Hn = lay.n_uavs, self.horizon
+        if self._reduced is not None:
+            self._use(self._reduced if self.circling(P, S) else self._full)
+        U, Hn = lay.n_uavs, self._nodes
         constraints = self._constraint_set(P, S)
         problem = self.problem(team_sensors, constraints)
         self._team_sensors_now = team_sensors
         p = self._parameters(P, headings, S, priors)
-        lbg, ubg = turn_bounds(problem, self.blocks, lay.max_turn)
-        x0, lam_x0, lam_g0, warm = self._start_point(problem, P, headings, S, team_sensors, p, constraints)
-        out = self._solve(problem, x0, lam_x0, lam_g0, p, lbg, ubg)
+        warm = self.warm_start and self._previous is not None and self._previous[0][1] == constraints
+        x0, lam_x0, lam_g0 = self._form.start(problem, P, headings, S, team_sensors, p, warm)
+        # The escape rows keep node 1's loiter circles on fixed sides: those that make the
+        # start's node 1 safe (where the solver starts), else the current state's.
+        start_psi, start_pos = self._form.nodes(problem, x0)
+        sides = self.myopic.safety.state_sides(start_pos[0], start_psi[0], S)
+        if sides is not None:
+            p = self._parameters(P, headings, S, priors, sides)
+        form = self._form
+        out = form.solve(problem, x0, lam_x0, lam_g0, p)
+        self.jit_used = out.jit
+        solver = self.solver
+        if not out.accepted and self._rescue is not None:
+            # IPOPT (with its feasibility restoration) from the same start, on the lifted NLP.
+            lifted = self._rescue.problem(tuple(team_sensors), constraints)
+            rescued = self._rescue.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
+            log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)
+            rescued.status = f"{out.status}; ipopt: {rescued.status}"
+            rescued.iterations += out.iterations
+            rescued.solver_time += out.solver_time
+            if rescued.accepted:
+                form, problem, solver = self._rescue, lifted, "ipopt"
+            out = rescued
         singular = np.zeros(lay.n_teams, dtype=bool)
-        if out["accepted"]:
-            self._previous = ((team_sensors, constraints), out["x"], out["lam_x"], out["lam_g"])
+        if out.accepted:
+            self._previous = ((team_sensors, constraints), out.x, out.lam_x, out.lam_g)
             self._previous_headings = headings.copy()
-            psi, trajectory = unpack(problem, out["x"])
+            self._previous_problem, self._previous_blocks, self._form_of_previous = problem, self.blocks, form
+            psi, trajectory = form.nodes(problem, out.x)
             heading_traj = wrap_angle(psi)
             # The NLP sees only H steps: the executed state must also leave a turn that keeps out for ever.
             new_p, new_h, constrained = keep_out_step(
@@ -406,7 +518,7 @@ class RecedingHorizonPlanner:
             )
         else:
             self._previous = None
-            log.info("horizon step fell back to the myopic step: %s", out["status"])
+            log.info("horizon step fell back to the myopic step: %s", out.status)
             step = self.myopic._plan(P, headings, S, team_sensors, np.zeros_like(priors))
             new_p, new_h, constrained, singular = step.positions, step.headings, step.keep_out_active, step.singular
             trajectory = np.full((Hn, U, 2), np.nan)
@@ -418,15 +530,18 @@ class RecedingHorizonPlanner:
             headings=new_h,
             trajectory=trajectory,
             heading_trajectory=heading_traj,
-            success=out["accepted"],
-            status=out["status"],
+            success=out.accepted,
+            status=out.status,
             solve_time=time.perf_counter() - t0,
-            solver_time=out["solver_time"],
-            iterations=out["iterations"],
-            fallback=not out["accepted"],
+            solver_time=out.solver_time,
+            iterations=out.iterations,
+            fallback=not out.accepted,
             warm_started=warm,
-            objective=out["objective"],
-            initial_objective=out["initial_objective"],
+            objective=out.objective,
+            initial_objective=out.initial_objective,
             keep_out_active=constrained,
             singular=singular,
+            solver=solver,
+            jit=out.jit and solver == "fatrop",
+            nodes=Hn,
         )

@@ -1,4 +1,4 @@
-"""Receding-horizon planner: constraints on every executed step, warm starts, solver reuse, fallback."""
+"""Receding-horizon planner (fatrop and IPOPT): constraints on every executed step, warm starts, solver reuse, fallback."""
 
 import numpy as np
 import pytest
@@ -22,10 +22,10 @@ def _two_close_teams():
     return Scenario(teams=(a, b), threats=(), noise=PAPER_NOISE)
 
 
-@pytest.fixture(scope="module")
-def horizon_run():
+@pytest.fixture(scope="module", params=["fatrop", "ipopt"])
+def horizon_run(request):
     scenario = _two_close_teams()
-    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    planner = RecedingHorizonPlanner(scenario, horizon=20, solver=request.param)
     return scenario, planner, simulate(scenario, steps=160, mode="horizon", seed=0, planner=planner)
 
 
@@ -41,8 +41,10 @@ def test_constraints_hold_on_every_executed_step(horizon_run):
     d = np.linalg.norm(r.positions[1:, :, None] - r.positions[1:, None], axis=-1)
     d[:, np.arange(U), np.arange(U)] = np.inf
     assert d.min() >= planner.min_separation * (1 - 1e-4)
-    assert (~r.fallback).mean() > 0.9
-    assert set(np.unique(r.solver_status)) <= {"Solve_Succeeded", "Solve_Succeeded (start kept)", "Solved_To_Acceptable_Level", "Solved_To_Acceptable_Level (start kept)"}
+    # Two teams crossing near their keep-out circles: the plan is flown on nearly every step.
+    assert (~r.fallback).mean() >= 0.95
+    flown = {s.split("; ipopt: ")[-1].replace(" (start kept)", "").replace(" (feasible, accepted)", "") for s in r.solver_status[~r.fallback]}
+    assert flown <= {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Success", "StopAtAcceptablePoint", "MaxIterExceeded", "LineSearchFailed"}
 
 
 def test_min_separation_is_a_hard_constraint():
@@ -74,7 +76,7 @@ def test_plan_is_no_worse_than_the_myopic_rollout_it_started_from():
 def test_second_solve_reuses_the_solver_and_warm_start_needs_no_more_iterations():
     scenario = _two_close_teams()
     P, H, S, sensors = _state(scenario)
-    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    planner = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt")
     first = planner.plan(P, H, S, sensors)
     solver = planner.problem(planner._team_sensors_now).solver
     S2 = S + np.array([[40.0, -25.0], [-30.0, 10.0]])  # new estimates: parameters, not structure
@@ -82,33 +84,45 @@ def test_second_solve_reuses_the_solver_and_warm_start_needs_no_more_iterations(
     assert warm.warm_started
     assert planner.problem(planner._team_sensors_now).solver is solver
     assert planner.builds <= 1
-    cold_planner = RecedingHorizonPlanner(scenario, horizon=20)
+    cold_planner = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt")
     cold = cold_planner.plan(first.positions, first.headings, S2, sensors, fim_prior=np.stack([np.eye(2) * 1e-2] * 2))
     assert not cold.warm_started
     assert warm.iterations <= cold.iterations
     assert warm.objective == pytest.approx(cold.objective, abs=1e-2)
 
 
-def test_injected_ipopt_failure_falls_back_to_the_myopic_step():
+@pytest.mark.parametrize("solver, options, status", [("ipopt", {"max_iter": 1}, "Maximum_Iterations"), ("fatrop", {"max_iter": 0}, "MaxIterExceeded")])
+def test_injected_solver_failure_falls_back_to_the_myopic_step(solver, options, status):
     scenario = _two_close_teams()
     P, H, S, sensors = _state(scenario)
-    failing = RecedingHorizonPlanner(scenario, horizon=10, ipopt_options={"max_iter": 1})
+    failing = RecedingHorizonPlanner(scenario, horizon=10, solver=solver, solver_options=options, rescue=False)
     plan = failing.plan(P, H, S, sensors)
     assert plan.fallback and not plan.success
-    assert "Maximum_Iterations" in plan.status
+    assert status in plan.status
     myopic = MyopicPlanner(scenario).plan(P, H, S, sensors)
     np.testing.assert_allclose(plan.positions, myopic.positions)
     r = simulate(scenario, steps=15, mode="horizon", seed=0, planner=failing)
-    assert r.fallback.all()
+    # IPOPT stopped after one iteration never converges; fatrop stopped before its first may
+    # return a warm start that is feasible and no worse (then flown, and said so).
+    assert r.fallback.all() if solver == "ipopt" else all(("accepted" in s) != f for s, f in zip(r.solver_status, r.fallback))
     assert np.all(np.isfinite(r.positions))
     np.testing.assert_allclose(np.linalg.norm(np.diff(r.positions, axis=0), axis=-1), scenario.step_length, rtol=1e-9)
 
 
+def test_a_failed_fatrop_solve_is_rescued_by_ipopt():
+    scenario = _two_close_teams()
+    P, H, S, sensors = _state(scenario)
+    plan = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0}).plan(P, H, S, sensors)
+    assert plan.success and not plan.fallback and plan.solver == "ipopt"
+    assert plan.status.startswith("MaxIterExceeded") and "; ipopt: Solve_Succeeded" in plan.status
+
+
 def test_horizon_result_fields(horizon_run):
-    _, _, r = horizon_run
+    _, planner, r = horizon_run
     assert r.solver_status.shape == (160,) and r.solver_iterations.shape == (160,)
     assert np.all(r.solver_time > 0) and np.all(r.planning_time >= r.solver_time)
     assert r.metadata["mode"] == "horizon" and r.metadata["horizon"] == 20
+    assert r.metadata["solver"] == planner.solver and r.metadata["jit"] is False
 
 
 def test_bad_arguments():

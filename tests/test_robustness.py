@@ -373,13 +373,13 @@ def test_closed_loop_from_a_guess_20_km_off():
 
 
 # ------------------------------------------------------------------------------------------
-# IPOPT failure or time-out in horizon mode, and planners that fail outright
+# Solver failure or time-out in horizon mode, and planners that fail outright
 
 
 @pytest.mark.parametrize("options, status", [({"max_iter": 1}, "Maximum_Iterations_Exceeded"), ({"max_wall_time": 1e-4}, "Maximum_WallTime_Exceeded")])
 def test_ipopt_failure_or_time_out_falls_back_to_myopic_and_the_run_finishes(options, status):
     s = close_scenario()
-    planner = RecedingHorizonPlanner(s, horizon=5, ipopt_options=options)
+    planner = RecedingHorizonPlanner(s, horizon=5, solver="ipopt", ipopt_options=options)
     r = simulate(s, steps=12, seed=0, planner=planner)  # the mode follows the planner
     assert r.metadata["mode"] == "horizon" and r.metadata["horizon"] == 5
     assert r.fallback.all() and all(status in text for text in r.solver_status)

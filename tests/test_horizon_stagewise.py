@@ -1,0 +1,351 @@
+"""The stage-wise horizon NLP (fatrop): the same problem as the lifted NLP (IPOPT), solvers agree,
+every hard constraint holds at the returned points, the smooth geometry is conservative."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner import NoFlyZone, RecedingHorizonPlanner, Threat, simulate
+from planner.scenario.layout import check_plan_inputs
+from planner.steering import jit as jit_module
+from planner.steering import nlp_geometry as geo
+from planner.steering import stagewise_nlp as sw
+from planner.steering.horizon_nlp import node_states, pack, step_headings
+from planner.steering.kinematics import wrap_angle
+from planner.steering.safety import turn_centres
+from planner.steering.stagewise_nlp import build_stagewise
+
+from conftest import load
+from helpers import close_scenario
+
+
+def _start(scenario):
+    S = np.array([t.initial_guess for t in scenario.teams])
+    sensors = tuple(k for t in scenario.teams for k in t.sensors)
+    return scenario.uav_positions, scenario.uav_headings, S, sensors
+
+
+@pytest.fixture(scope="module")
+def fig1a_state():
+    """A state of fig1a 60 steps in (both teams approaching), with some information gathered."""
+    scenario = load("fig1a_sc_sc.toml")
+    r = simulate(scenario, steps=60, seed=0)
+    k = 60
+    priors = np.stack([np.eye(2) * 1e-6, np.eye(2) * 1e-6])
+    return scenario, (r.positions[k], r.headings[k], r.estimates[k], tuple(kk for t in scenario.teams for kk in t.sensors), priors)
+
+
+def _margins(g, lbg, ubg):
+    """Each row's distance to its bound (positive inside): the stage-wise NLP's scaled rows are these."""
+    return np.where(np.isfinite(lbg), g - lbg, ubg - g)
+
+
+def test_both_forms_are_the_same_nlp_at_the_same_point(fig1a_state):
+    """Objective, keep-out, separation and escape rows of the two forms agree at the myopic rollout."""
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    lifted = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all")
+    stage = RecedingHorizonPlanner(scenario, horizon=20)
+    P, H, S, ts, priors = check_plan_inputs(lifted.layout, P, H, S, sensors, priors)
+    for planner in (lifted, stage):
+        planner._team_sensors_now = ts
+    p = lifted._parameters(P, H, S, priors)
+    np.testing.assert_array_equal(p, stage._parameters(P, H, S, priors))
+    rollout = lifted._rollout(P, H, S, ts)
+    psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
+    prob = lifted.problem(ts)
+    x_cur = pack(prob, psi, pos, p)
+    nlp = stage.problem(ts)
+    x_sw = nlp.from_nodes(H, rollout[stage._ends], p)
+    assert float(nlp.objective(x_sw, p)) == pytest.approx(float(prob.objective(x_cur, p)), rel=1e-12, abs=1e-10)
+    _, pos_sw, _ = nlp.states_of(x_sw)
+    np.testing.assert_allclose(pos_sw, pos, atol=1e-6)
+    g_cur = _margins(np.array(prob.constraints(x_cur, p)).ravel(), prob.lbg, prob.ubg)
+    g_sw = np.array(nlp.constraints(x_sw, p)).ravel() * nlp.row_scale
+    per, U = prob.per_step_g, nlp.n_uavs
+    for j in range(nlp.horizon):
+        cur = g_cur[j * per + 3 * U : (j + 1) * per]  # after the node's turn and dynamics rows
+        mine = g_sw[nlp.path_rows[j]]
+        np.testing.assert_allclose(mine[: cur.size], cur, rtol=1e-10, atol=1e-10)
+        if j == 0:  # node 1 also keeps its escape circles: the rows the lifted NLP puts after its nodes
+            escape = g_cur[nlp.horizon * per : nlp.horizon * per + prob.n_escape]
+            assert escape.size > 0
+            np.testing.assert_allclose(mine[cur.size :], escape, rtol=1e-10, atol=1e-10)
+
+
+def test_fatrop_detects_the_stage_structure(fig1a_state):
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    plan = planner.plan(P, H, S, sensors, fim_prior=priors)
+    assert plan.success and plan.solver == "fatrop" and plan.nodes == 20
+    stats = planner.problem(planner._team_sensors_now).solver("fatrop", sw.STAGEWISE_FATROP).stats()
+    assert stats["N"] == 20
+    assert list(stats["nx"]) == [6] + [24] * 20  # 3 U + 3 N states per node
+    assert list(stats["nu"]) == [0] + [6] * 19 + [0]
+
+
+def test_fatrop_and_ipopt_find_the_same_plan(fig1a_state):
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    ref = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt").plan(P, H, S, sensors, fim_prior=priors)
+    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    plan = planner.plan(P, H, S, sensors, fim_prior=priors)
+    assert ref.success and plan.success and ref.solver == "ipopt"
+    assert plan.objective == pytest.approx(ref.objective, abs=5e-3)
+    assert np.linalg.norm(plan.positions - ref.positions, axis=1).max() < 5.0  # m, of a 60 m step
+    assert plan.trajectory.shape == (20, 6, 2)
+    # a warm second call at the same state (from the shifted plan) finds the same optimum
+    again = planner.plan(P, H, S, sensors, fim_prior=priors)
+    assert again.warm_started and again.success
+    assert again.objective == pytest.approx(plan.objective, abs=1e-3)
+
+
+@pytest.mark.parametrize("solver", ["fatrop", "ipopt"])
+def test_constraints_hold_at_returned_points_in_closed_loop(solver):
+    scenario = close_scenario(("SC", "SC", "AOA"), distance=6500.0)
+    planner = RecedingHorizonPlanner(scenario, horizon=12, solver=solver)
+    plans = []
+    method = type(planner)._plan
+
+    def record(*args):
+        plan = method(planner, *args)
+        plans.append((args, plan))
+        return plan
+
+    planner._plan = record
+    r = simulate(scenario, steps=120, mode="horizon", seed=0, planner=planner)
+    accepted = [(a, p) for a, p in plans if p.success]
+    assert len(accepted) >= 0.9 * len(plans)
+    hard = scenario.teams[0].hard_radius
+    margin = planner.myopic.keep_out_margin
+    relaxed = 0
+    for (P, H, S, ts, priors), plan in accepted:
+        # Every node keeps the margin beyond the keep-out radius, or (where the estimate moved
+        # toward a UAV) as much as the farther of its current loiter circles keeps.
+        d = np.linalg.norm(plan.trajectory - S[0], axis=-1)
+        safety = planner.myopic.safety
+        circles = np.linalg.norm(turn_centres(P, H, safety.R, safety.phi)[0] - S[0], axis=-1).max(axis=1) - safety.R
+        asked = np.minimum(hard + margin, circles - 0.5)
+        assert np.all(d >= asked[None] * (1 - 1e-6))
+        relaxed += int(np.any(asked < hard + margin))
+        turns = wrap_angle(np.diff(np.concatenate([H[None], plan.heading_trajectory]), axis=0))
+        assert np.all(np.abs(turns) <= np.array(planner.blocks)[:, None] * scenario.max_turn * (1 + 1e-9) + 1e-12)
+        gaps = np.linalg.norm(plan.trajectory[:, :, None] - plan.trajectory[:, None], axis=-1)
+        gaps[:, np.arange(3), np.arange(3)] = np.inf
+        assert gaps.min() >= scenario.min_separation
+    assert relaxed < 0.5 * len(accepted)
+    moves = np.linalg.norm(np.diff(r.positions, axis=0), axis=-1)
+    np.testing.assert_allclose(moves, scenario.step_length, rtol=1e-9)
+    assert r.metadata["solver"] == solver
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _inside_convex(p, normals, offsets):
+    return np.all(p @ normals.T - offsets <= 0.0, axis=-1)
+
+
+def _point_in_polygon(points, vertices):
+    """Even-odd ray casting: the exact test, independent of the half-space form."""
+    x, y = points[:, 0], points[:, 1]
+    inside = np.zeros(len(points), dtype=bool)
+    V = np.asarray(vertices, dtype=float)
+    for (x1, y1), (x2, y2) in zip(V, np.roll(V, -1, axis=0)):
+        crosses = (y1 > y) != (y2 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+        inside ^= crosses & (x < xc)
+    return inside
+
+
+def _distance_to_polygon(points, vertices):
+    V = np.asarray(vertices, dtype=float)
+    best = np.full(len(points), np.inf)
+    for a, b in zip(V, np.roll(V, -1, axis=0)):
+        ab = b - a
+        t = np.clip(((points - a) @ ab) / (ab @ ab), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
+    return best
+
+
+def test_convex_halfspaces_rejects_bad_polygons():
+    with pytest.raises(ValueError, match="convex"):
+        geo.convex_halfspaces([[0, 0], [2, 0], [1, 0.2], [1, 2]])
+    with pytest.raises(ValueError, match="collinear"):
+        geo.convex_halfspaces([[0, 0], [1, 0], [2, 0]])
+    normals, offsets = geo.convex_halfspaces([[0, 0], [0, 1], [1, 1], [1, 0]])  # clockwise is fine
+    assert _inside_convex(np.array([0.5, 0.5]), normals, offsets)
+    assert not _inside_convex(np.array([1.5, 0.5]), normals, offsets)
+
+
+def test_convex_pieces_cover_a_concave_polygon_exactly():
+    """The pieces of an L and of a comb: each convex, together the polygon (no more, no less)."""
+    rng = np.random.default_rng(11)
+    shapes = [
+        np.array([[0, 0], [4, 0], [4, 4], [3, 4], [3, 1], [0, 1]], float),
+        np.array([[0, 0], [6, 0], [6, 3], [5, 3], [5, 1], [4, 1], [4, 3], [2, 3], [2, 1], [1, 1], [1, 3], [0, 3]], float),
+    ]
+    for V in shapes:
+        pieces = geo.convex_pieces(V)
+        assert 1 < len(pieces) <= len(V) - 2
+        points = rng.uniform(-0.5, 6.5, size=(20000, 2))
+        union = np.zeros(len(points), dtype=bool)
+        for piece in pieces:
+            n, o = geo.convex_halfspaces(piece)  # raises unless convex
+            union |= _inside_convex(points, n, o - 1e-12)
+        np.testing.assert_array_equal(union, _point_in_polygon(points, V))
+
+
+@pytest.mark.parametrize("tau", [0.01, 0.1, 0.5])
+def test_smooth_no_fly_constraint_is_conservative(tau):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        angles = np.sort(rng.uniform(0, 2 * np.pi, rng.integers(3, 9)))
+        vertices = np.stack([np.cos(angles), np.sin(angles)], axis=1) * rng.uniform(0.5, 2.0)
+        normals, offsets = geo.convex_halfspaces(vertices)
+        points = rng.uniform(-3, 3, size=(4000, 2))
+        d = points @ normals.T - offsets
+        margin = rng.uniform(0.0, 0.3)
+        for value in (geo.smooth_max_lower(d, tau), geo.smooth_max_upper(d, tau) - tau * np.log(d.shape[1])):
+            assert np.all(value <= d.max(axis=1) + 1e-12)
+            ok = value >= margin
+            assert not np.any(_point_in_polygon(points[ok], vertices))
+            assert np.all(_distance_to_polygon(points[ok], vertices) >= margin - 1e-12)
+        # and not needlessly so: off the corners the softmax form is within 1 % of tau of the max
+        far = (np.sort(d, axis=1)[:, -1] - np.sort(d, axis=1)[:, -2]) > 8 * tau
+        assert np.all(d.max(axis=1)[far] - geo.smooth_max_lower(d[far], tau) <= 0.01 * tau)
+
+
+def test_smooth_operating_area_is_conservative():
+    rng = np.random.default_rng(5)
+    pieces = [np.array([[0, 0], [4, 0], [4, 1], [0, 1]], float), np.array([[3, 0], [4, 0], [4, 4], [3, 4]], float)]  # an L
+    halfspaces = [geo.convex_halfspaces(v) for v in pieces]
+    points = rng.uniform(-1, 5, size=(20000, 2))
+    tau, margin = 0.05, 0.1
+    values = np.stack([geo.smooth_max_upper(points @ n.T - o, tau) for n, o in halfspaces], axis=1)
+    inside_smooth = geo.smooth_min_upper(values, tau) + margin <= 0.0
+    exact = np.zeros(len(points), dtype=bool)
+    for v in pieces:
+        exact |= _point_in_polygon(points, v)
+    assert inside_smooth.sum() > 0.5 * exact.sum()
+    assert np.all(exact[inside_smooth])
+    # the margin is kept from the area's outer boundary
+    outer = np.array([[0, 0], [4, 0], [4, 4], [3, 4], [3, 1], [0, 1]], float)
+    assert np.all(_distance_to_polygon(points[inside_smooth], outer) >= margin - 1e-9)
+
+
+def _flown_path(scenario, planner, P, H, plan):
+    """Every step of the plan, per step (constant turn rate within a node), m."""
+    steps = step_headings(planner.blocks, H, H + np.cumsum(wrap_angle(np.diff(np.concatenate([H[None], plan.heading_trajectory]), axis=0)), axis=0))
+    return P[None] + np.cumsum(scenario.step_length * np.stack([np.cos(steps), np.sin(steps)], axis=-1), axis=0)
+
+
+@pytest.mark.parametrize("solver", ["fatrop", "ipopt"])
+def test_plan_keeps_out_of_a_no_fly_zone_and_its_chords_do_not_cut_it(solver):
+    """A concave zone on the direct way to the emitter: every step of every plan stays outside by the margin."""
+    base = close_scenario(("SC", "SC", "AOA"), distance=9000.0)
+    free_planner = RecedingHorizonPlanner(base, horizon=12, solver=solver)
+    free = free_planner.plan(*_start(base))
+    centre = free.trajectory[-1, 1]  # on the middle UAV's way, 1.4 km ahead
+    zone = centre + 250.0 * np.array([[-1, -1], [1, -1], [1, 1], [0, 0.2], [-1, 1]])  # a notched square
+    assert _point_in_polygon(_flown_path(base, free_planner, base.uav_positions, base.uav_headings, free).reshape(-1, 2), zone).any()  # it binds
+    scenario = replace(base, no_fly_zones=(NoFlyZone(zone, name="notch"),))
+    planner = RecedingHorizonPlanner(scenario, horizon=12, solver=solver)
+    P, H, S, sensors = _start(scenario)
+    for _ in range(3):
+        plan = planner.plan(P, H, S, sensors)
+        assert plan.success and not plan.fallback
+        flat = _flown_path(scenario, planner, P, H, plan).reshape(-1, 2)
+        assert not np.any(_point_in_polygon(flat, zone))
+        assert _distance_to_polygon(flat, zone).min() >= 1.0 - 1e-6  # geometry_of keeps a metre
+        P, H = plan.positions, plan.headings
+
+
+def test_the_geometry_is_a_parameter_another_zone_of_the_same_shape_reuses_the_nlp():
+    base = close_scenario(("SC", "SC", "AOA"), distance=9000.0)
+    square = np.array([[-500, -500], [500, -500], [500, 500], [-500, 500]]) + [0.0, 6000.0]
+    a = RecedingHorizonPlanner(replace(base, no_fly_zones=(NoFlyZone(square),)), horizon=6)
+    b = RecedingHorizonPlanner(replace(base, no_fly_zones=(NoFlyZone(square + 300.0),)), horizon=6)
+    _, _, _, sensors = _start(base)
+    ts = (tuple(sensors),)
+    assert a.geometry_counts == b.geometry_counts
+    assert a.problem(ts) is b.problem(ts)
+    assert not np.array_equal(a._geometry_p, b._geometry_p)
+
+
+def test_hard_threat_circles_hold_between_nodes():
+    """A threat's hard circle next to the way in: every flown step keeps out (the node inflation covers the chords)."""
+    base = close_scenario(("SC", "SC", "AOA"), distance=9000.0)
+    centre = base.uav_positions.mean(axis=0) * 0.8
+    scenario = replace(base, threats=(Threat(centre, 1000.0, hard_radius=400.0),))
+    planner = RecedingHorizonPlanner(scenario, horizon=12)
+    assert dict(planner.geometry_counts)["n_circles"] == 1
+    P, H, S, sensors = _start(scenario)
+    plan = planner.plan(P, H, S, sensors)
+    assert plan.success
+    path = _flown_path(scenario, planner, P, H, plan)
+    assert np.linalg.norm(path - centre, axis=-1).min() >= 400.0
+
+
+def test_plan_stays_inside_the_operating_area():
+    """An area whose southern edge the plan would cross unconstrained: every planned step stays inside by the margin."""
+    base = close_scenario(("SC", "SC", "AOA"), distance=9000.0)
+    P, H, S, sensors = _start(base)
+    free = RecedingHorizonPlanner(base, horizon=8).plan(P, H, S, sensors)
+    edge = free.trajectory[..., 1].min() + 300.0  # the boundary binds
+    area = np.array([[-20000.0, edge], [20000.0, edge], [20000.0, 20000.0], [-20000.0, 20000.0]])
+    assert P[:, 1].min() > edge + 200.0
+    scenario = replace(base, operating_area=area)
+    planner = RecedingHorizonPlanner(scenario, horizon=8)
+    for _ in range(2):
+        plan = planner.plan(P, H, S, sensors)
+        assert plan.success
+        path = _flown_path(scenario, planner, P, H, plan)
+        assert path[..., 1].min() >= edge + 1.0 - 1e-6
+        P, H = plan.positions, plan.headings
+
+
+def test_geometry_validation():
+    with pytest.raises(ValueError, match="radius"):
+        geo.Geometry(circles=[([0, 0], -1.0)])
+    with pytest.raises(ValueError, match="smoothing"):
+        geo.Geometry(smoothing=0.0)
+    with pytest.raises(ValueError, match="does not fit"):
+        geo.Geometry(circles=[([0, 0], 1.0)]).parameters(0, 0, 0, 0, 0)
+    with pytest.raises(ValueError, match="nofly_smoothing"):
+        build_stagewise((("SC", "SC", "SC"),), (1, 1), 0, nofly_smoothing="max")
+
+
+def test_jit_falls_back_silently_without_a_compiler(monkeypatch, fig1a_state):
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    monkeypatch.setattr(jit_module, "compiler_available", lambda: None)
+    planner = RecedingHorizonPlanner(scenario, horizon=5, jit=True)
+    plan = planner.plan(P, H, S, sensors, fim_prior=priors)
+    assert plan.success and not plan.jit and not planner.jit_used
+
+
+def test_circle_horizon_plans_fewer_nodes_while_circling():
+    scenario = close_scenario(("SC", "SC", "AOA"), distance=5600.0)
+    planner = RecedingHorizonPlanner(scenario, horizon=12, circle_horizon=4, circle_distance=1000.0)
+    P, H, S, sensors = _start(scenario)
+    assert planner.circling(P, S)
+    plan = planner.plan(P, H, S, sensors)
+    assert plan.success and plan.nodes == 4 and plan.trajectory.shape == (4, 3, 2)
+    far = RecedingHorizonPlanner(close_scenario(("SC", "SC", "AOA"), distance=9000.0), horizon=12, circle_horizon=4, circle_distance=1000.0)
+    assert far.plan(*_start(far.scenario)).nodes == 12
+    assert planner.horizon == 12 and planner.for_scenario(scenario).circle_horizon == 4
+
+
+def test_bad_arguments(fig1a):
+    with pytest.raises(ValueError, match="solver"):
+        RecedingHorizonPlanner(fig1a, solver="snopt")
+    with pytest.raises(ValueError, match="constraint_set"):
+        RecedingHorizonPlanner(fig1a, constraint_set="some")
+    with pytest.raises(ValueError, match="circle_horizon"):
+        RecedingHorizonPlanner(fig1a, horizon=5, circle_horizon=6)
+    with pytest.raises(TypeError, match="solver_options"):
+        RecedingHorizonPlanner(fig1a, solver_options=[("max_iter", 3)])
+    with pytest.raises(ValueError, match="jit"):
+        RecedingHorizonPlanner(fig1a, solver="ipopt", jit=True)
+    with pytest.raises(TypeError, match="jit"):
+        RecedingHorizonPlanner(fig1a, jit="yes")

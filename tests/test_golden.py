@@ -2,8 +2,9 @@
 
 ``tests/data/golden/record.py`` wrote one file per run (the scenario, the arguments and every
 result array) from the code as it was before the closed loop became named stages. Myopic
-runs must be bit-identical; horizon runs equal within the solver's tolerance. The replay is
-paper mode: the soft factors alone, no safety layer, no zones.
+runs must be bit-identical; horizon runs (re-recorded when the horizon planner changed by
+design, see ``record.py``) equal within the solver's tolerance. The replay is paper mode: the
+soft factors alone, no safety layer, no zones.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ record = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(record)
 
 FILES = sorted(GOLDEN.glob("*.npz"))
-# Horizon runs: IPOPT stops at tol = 1e-4 on a problem in kilometres; positions agree far
+# Horizon runs: the solver stops at tol = 1e-4 on a problem in kilometres; positions agree far
 # better than that in practice, and a real change moves them by metres within a few steps.
 HORIZON_ATOL = {"positions": 1e-3, "headings": 1e-6, "estimates": 1e-3}
 

@@ -2,9 +2,13 @@
 
 Run once, on the code whose behaviour is to be preserved (``python tests/data/golden/record.py``);
 every file it writes holds the run's scenario as TOML, its arguments and every result array,
-so the test needs nothing but this folder. Recorded before the closed loop was split into
-stages (issue 10), with the soft factors alone (no safety layer); the test replays them in
-paper mode (``min_separation = 0``, no zones).
+so the test needs nothing but this folder. The myopic runs and the Monte Carlo summary were
+recorded before the closed loop was split into stages (issue 10), with the soft factors alone
+(no safety layer); the test replays them in paper mode (``min_separation = 0``, no zones).
+The horizon runs were re-recorded when the horizon planner changed by design (issue 12: the
+stage-wise NLP solved by fatrop, node 1's escape circles, the keep-out rows relaxed to what
+the loiter circles keep): ``python tests/data/golden/record.py --horizon`` re-records them
+alone.
 """
 
 from __future__ import annotations
@@ -30,7 +34,8 @@ except ImportError:  # pragma: no cover
 
 SCENARIOS = ROOT / "examples" / "scenarios"
 TIMING = ("planning_time", "solver_time", "allocation_time")
-# No wall-time limit, so that machine load can never make a horizon step fall back.
+# No wall-time limit on the IPOPT rescue, so that machine load can never make a horizon step
+# fall back (fatrop has none: its iteration limit bounds it).
 IPOPT = {"max_wall_time": 1e6}
 
 
@@ -88,9 +93,9 @@ def runs():
 def run(scenario, kwargs):
     """Replay one recorded run (what the test calls), in paper mode.
 
-    The runs were recorded before the safety layer existed: the scenario is replayed with
-    ``min_separation = 0`` (the paper's soft factor alone), and the horizon planner with the
-    hard 100 m node separation it always had then.
+    The myopic runs were recorded before the safety layer existed: every scenario is replayed
+    with ``min_separation = 0`` (the paper's soft factor alone), and the horizon planner with
+    the hard 100 m node separation it always had.
     """
     import dataclasses
 
@@ -125,8 +130,10 @@ def load(path: Path):
     return scenario, kwargs, arrays, meta
 
 
-def main() -> None:
+def main(horizon_only: bool = False) -> None:
     for name, scenario, kwargs in runs():
+        if horizon_only and kwargs["mode"] != "horizon":
+            continue
         result = run(scenario, kwargs)
         arrays = arrays_of(result)
         np.savez_compressed(
@@ -137,6 +144,8 @@ def main() -> None:
             **arrays,
         )
         print(f"{name}: {result.steps} steps, {result.metadata['wall_time']:.1f} s, fallbacks {int(result.fallback.sum())}")
+    if horizon_only:
+        return
     scenario = load_scenario(SCENARIOS / "fig1e_mixed.toml")
     summary = montecarlo(scenario, runs=4, mode="myopic", steps=200, seed=21, workers=1, keep_runs=False, figure=False)
     doc = summary.to_dict()
@@ -147,4 +156,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(horizon_only="--horizon" in sys.argv[1:])

@@ -90,6 +90,8 @@ def bad_scenarios(tmp_path):
         "type.toml": (text.replace("beta = 8.0 ", 'beta = "eight" '), "teams[1].beta"),
         "value.toml": (text.replace("hard_radius_km = 8.0", "hard_radius_km = -8.0"), "teams[1].hard_radius"),
         "syntax.toml": ("speed = [\n", "invalid TOML"),
+        "deep.toml": ("speed = " + "[" * 100_000 + "]" * 100_000 + "\n", "too deeply"),
+        "deep_key.toml": (text.replace("beta = 8.0 ", "beta = " + "[" * 2_000 + "]" * 2_000 + " "), "'beta'"),
     }
     paths = {}
     for name, (content, field) in cases.items():

@@ -621,6 +621,45 @@ def test_inline_tables_are_located(tmp_path):
     assert info.value.line == 2
 
 
+def _nested(depth: int, opener: str, closer: str, inner: str = "1") -> str:
+    return opener * depth + inner + closer * depth
+
+
+@pytest.mark.parametrize(
+    "old, new",
+    [
+        ("speed = 30", "speed = 30\nextra = " + _nested(100_000, "[", "]")),  # 100 000 arrays deep, unknown key
+        ("speed = 30", "speed = " + _nested(50_000, "{a = ", "}")),  # inline tables
+        ("beta = 5", "beta = " + _nested(3_000, "[", "]")),  # deep enough for the checks, not the parser
+        ("beta = 5", "beta = " + _nested(900, "[", "]")),
+        ("speed = 30", "speed = 30\n[noise.a" + ".b" * 20_000 + "]"),  # a long dotted header
+    ],
+    ids=["arrays", "inline tables", "3000 under a key", "900 under a key", "dotted header"],
+)
+def test_deeply_nested_files_are_refused_with_one_error(tmp_path, old, new):
+    text = MINIMAL_TOML.replace(old, new, 1)
+    path = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert info.value.file == str(path) and str(path) in str(info.value)
+    if "=" in new.splitlines()[-1]:
+        assert info.value.line == line_of(text, new.splitlines()[-1][:12])
+    else:
+        assert info.value.field.startswith("noise.a.b")
+    assert "\n" not in str(info.value) and len(str(info.value)) < 400
+
+
+def test_deeply_nested_dicts_are_refused_naming_the_key():
+    d = tomllib.loads(MINIMAL_TOML)
+    deep: list = [1.0]
+    for _ in range(100_000):
+        deep = [deep]
+    d["teams"][0]["beta"] = deep
+    with pytest.raises(ScenarioError, match=r"teams\[0\]\.beta") as info:
+        scenario_from_dict(d, source="deep")
+    assert "nested" in str(info.value) and len(str(info.value)) < 400
+
+
 def test_error_pickles():
     err = ScenarioTypeError("bad", file="f.toml", field="teams[0].beta", line=7)
     copy = pickle.loads(pickle.dumps(err))

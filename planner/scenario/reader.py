@@ -146,6 +146,73 @@ def _check_point(error, value, path: tuple) -> list[float]:
     return [float(v) for v in value]
 
 
+MAX_NESTING = 8
+"""Deepest nesting of tables and arrays a scenario may have (a point in a list of tables is 4)."""
+
+
+def _too_deep(document, limit: int = MAX_NESTING) -> tuple | None:
+    """The key path of the first value nested more than ``limit`` levels deep, else None.
+
+    Iterative, so a document nested 100 000 levels deep is measured without recursion.
+    """
+    stack: list[tuple[Any, tuple, int]] = [(document, (), 0)]
+    while stack:
+        value, path, depth = stack.pop()
+        if isinstance(value, Mapping):
+            children = ((key, item) for key, item in value.items())
+        elif isinstance(value, (list, tuple)):
+            children = enumerate(value)
+        else:
+            continue
+        if depth >= limit:
+            keyed = [i for i, part in enumerate(path) if isinstance(part, str)]
+            return path[: keyed[-1] + 1] if keyed else path
+        stack.extend((item, path + (key,), depth + 1) for key, item in children)
+    return None
+
+
+def _deep_value(text: str, limit: int = MAX_NESTING) -> tuple[int, str] | None:
+    """``(line, key)`` of the first value whose arrays or inline tables nest deeper than ``limit``.
+
+    A light scan of the TOML text (strings and comments skipped, table headers ignored),
+    used only to locate what :mod:`tomllib` could not read for recursion depth.
+    """
+    depth, key, line, i, n = 0, "", 1, 0, len(text)
+    line_start = 0
+    while i < n:
+        c = text[i]
+        if c == "\n":
+            line += 1
+            line_start = i + 1
+        elif c == "#":
+            while i < n and text[i] != "\n":
+                i += 1
+            continue
+        elif c in "\"'":
+            quote = text[i : i + 3] if text[i : i + 3] in ('"""', "'''") else c
+            i += len(quote)
+            while i < n and not text.startswith(quote, i):
+                if text[i] == "\n":
+                    line += 1
+                i += 2 if (text[i] == "\\" and quote[0] == '"') else 1
+            i += len(quote)
+            continue
+        elif depth == 0 and c == "[" and not text[line_start:i].strip():
+            while i < n and text[i] != "\n":  # a table header
+                i += 1
+            continue
+        elif c in "[{":
+            if depth == 0:
+                key = text[line_start:i].split("=")[0].strip()
+            depth += 1
+            if depth > limit:
+                return line, key
+        elif c in "]}":
+            depth = max(depth - 1, 0)
+        i += 1
+    return None
+
+
 class _Loader:
     """Turns a parsed TOML document (or an equivalent dict) into a validated Scenario."""
 
@@ -264,6 +331,20 @@ class _Loader:
             raise ScenarioTypeError(
                 f"a scenario must be a table (mapping), got {_toml_type(document)}", file=self.source
             )
+        deep = _too_deep(document)
+        if deep is not None:
+            where = _path_str(deep) or "the document"
+            raise self.error(
+                f"{where} is nested more than {MAX_NESTING} levels deep (tables and arrays); "
+                f"the deepest key of a scenario, a point in [[teams]], is 4 levels down",
+                deep,
+            )
+        try:
+            return self._scenario(document)
+        except RecursionError:  # pragma: no cover - the depth check above keeps recursion shallow
+            raise ScenarioError("nested too deeply to check", file=self.source) from None
+
+    def _scenario(self, document: Mapping) -> Scenario:
         self.check_keys(document, (), _SCENARIO_FIELDS, tuple(_TABLES))
         top = self.read_fields(document, (), _SCENARIO_FIELDS)
 
@@ -385,6 +466,16 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         raise ScenarioError(f"not UTF-8 text (TOML files are UTF-8): {exc}", file=source) from exc
     try:
         document = tomllib.loads(text)
+    except RecursionError:
+        where = _deep_value(text)
+        line, key = where if where is not None else (None, "")
+        raise ScenarioError(
+            f"invalid TOML: {'the value of ' + repr(key) if key else 'a value'} nests arrays or inline tables "
+            f"too deeply to read (a scenario nests at most {MAX_NESTING} levels)",
+            file=source,
+            field=key or None,
+            line=line,
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         match = re.search(r"at line (\d+)", str(exc))
         raise ScenarioError(

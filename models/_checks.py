@@ -20,6 +20,19 @@ MIN_UAVS = {"AOA": 1, "TDOA": 2, "SC": 2}
 # A UAV closer than this to the emitter has no defined bearing.
 MIN_RANGE = 1e-6
 
+# Limits that keep every derived number finite. Squared distances, ranges to the power
+# 2 + gamma, determinants of information (a square of it) and the turn circles all stay far
+# from overflow with lengths up to MAX_LENGTH and noise levels in SIGMA_RANGE, for every range
+# from MIN_RANGE up; the values of any real mission lie well inside them.
+MAX_LENGTH = 1e9
+"""m: largest coordinate magnitude, radius, threat scale, clearance, step length or turn radius."""
+MAX_DURATION = 1e9
+"""s: largest time step."""
+SIGMA_RANGE = (1e-30, 1e30)
+"""Noise standard deviations at unit range and the beam scan rate, in their own units."""
+MAX_BETA = 1e6
+"""Largest range-force exponent of eq. (8)."""
+
 
 def _short(value) -> str:
     text = repr(value)
@@ -47,8 +60,13 @@ def _float_array(name: str, value, what: str) -> np.ndarray:
         raise TypeError(f"{name} must be {what} of numbers, got {type(value).__name__} {_short(value)}") from exc
 
 
-def as_float(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
-    """Return ``value`` as a finite float, or raise naming ``name``."""
+def as_float(
+    name: str, value, *, positive: bool = False, nonnegative: bool = False, maximum: float | None = None, unit: str = ""
+) -> float:
+    """Return ``value`` as a finite float, or raise naming ``name``.
+
+    ``maximum`` bounds its magnitude (``|value| <= maximum``, ``unit`` for the message).
+    """
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     value = float(value)
@@ -58,7 +76,32 @@ def as_float(name: str, value, *, positive: bool = False, nonnegative: bool = Fa
         raise ValueError(f"{name} must be > 0, got {value}")
     if nonnegative and not value >= 0:
         raise ValueError(f"{name} must be >= 0, got {value}")
+    if maximum is not None and abs(value) > maximum:
+        bound = f"<= {maximum:g}" if (positive or nonnegative) else f"within +/- {maximum:g}"
+        raise ValueError(f"{name} must be {bound}{' ' + unit if unit else ''} (larger values cannot give finite results), got {value:g}")
     return value
+
+
+def as_sigma(name: str, value) -> float:
+    """A noise level (or scan rate) in :data:`SIGMA_RANGE`, or raise naming ``name``."""
+    value = as_float(name, value, positive=True)
+    low, high = SIGMA_RANGE
+    if not low <= value <= high:
+        raise ValueError(f"{name} must be in [{low:g}, {high:g}] (outside, the information over- or underflows), got {value:g}")
+    return value
+
+
+def check_extent(name: str, arr: np.ndarray, limit: float = MAX_LENGTH) -> np.ndarray:
+    """Refuse coordinates of magnitude above ``limit`` (m), naming ``name`` and the index."""
+    big = np.argwhere(np.abs(arr) > limit)
+    if big.size:
+        index = tuple(int(i) for i in big[0])
+        where = f" at index {index}" if arr.ndim > 1 else ""
+        raise ValueError(
+            f"{name} must lie within {limit:g} m of the origin in each coordinate (larger values cannot give finite "
+            f"results), got {arr[index]:g}{where}"
+        )
+    return arr
 
 
 def as_points(name: str, value, *, rows: int | None = None, allow_empty: bool = False) -> np.ndarray:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import as_float
+from ._checks import as_float, as_sigma
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,9 @@ class NoiseModel:
     scan_rate : float
         Angular rate of the emitter's scanning beam, rad/s (``omega``).
 
+    The three sigmas and the scan rate must lie in :data:`models._checks.SIGMA_RANGE`
+    (1e-30 to 1e30): outside it the information over- or underflows.
+
     Examples
     --------
     >>> NoiseModel(sigma_aoa=2 * math.pi * 1e-5 / 180, sigma_tdoa=0.0015, sigma_sc=1e-7).gamma
@@ -43,7 +46,7 @@ class NoiseModel:
 
     def __post_init__(self) -> None:
         for field in ("sigma_aoa", "sigma_tdoa", "sigma_sc", "scan_rate"):
-            object.__setattr__(self, field, as_float(field, getattr(self, field), positive=True))
+            object.__setattr__(self, field, as_sigma(field, getattr(self, field)))
         gamma = as_float("gamma", self.gamma)
         if not 0.0 <= gamma < 2.0:
             raise ValueError(f"gamma must satisfy 0 <= gamma < 2, got {gamma}")

@@ -90,6 +90,8 @@ def bad_scenarios(tmp_path):
         "type.toml": (text.replace("beta = 8.0 ", 'beta = "eight" '), "teams[1].beta"),
         "value.toml": (text.replace("hard_radius_km = 8.0", "hard_radius_km = -8.0"), "teams[1].hard_radius"),
         "syntax.toml": ("speed = [\n", "invalid TOML"),
+        "fast.toml": (text.replace("speed = 30.0 ", "speed = 1e308 "), "speed"),
+        "far.toml": (text.replace("emitter_km = [20.0, 30.0]", "emitter_km = [20.0, 3e300]"), "teams[1].emitter"),
         "deep.toml": ("speed = " + "[" * 100_000 + "]" * 100_000 + "\n", "too deeply"),
         "deep_key.toml": (text.replace("beta = 8.0 ", "beta = " + "[" * 2_000 + "]" * 2_000 + " "), "'beta'"),
     }

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +107,39 @@ def test_single_file_round_trip(result, tmp_path):
     assert_same_result(result, loaded)
     assert extra == {"campaign_id": "abc", "k": (1, 2)}
     np.load(path, allow_pickle=False).close()
+
+
+@pytest.mark.parametrize(
+    "field, index, value",
+    [
+        ("positions", (3, 1, 0), math.inf),
+        ("positions", (0, 0, 1), math.nan),
+        ("headings", (2, 4), -math.inf),
+        ("estimates", (5, 1, 0), math.nan),
+        ("squared_error", (-1, 0), math.inf),
+        ("planning_time", (1,), math.nan),
+        ("area_1sigma", (4, 1), math.nan),  # inf is "no information yet"; NaN is never a result
+        ("crlb_trace", (4, 0), -math.inf),
+    ],
+)
+def test_a_result_with_non_finite_values_is_not_saved(result, tmp_path, field, index, value):
+    arr = np.array(getattr(result, field), dtype=float)
+    arr[index] = value
+    bad = dataclasses.replace(result, **{field: arr})
+    shown = tuple(i % n for i, n in zip(index, arr.shape))
+    for save in (lambda: bad.save(tmp_path / "dir"), lambda: save_result_file(bad, tmp_path / "one.npz")):
+        with pytest.raises(ValueError, match=rf"{field} .*{value}.* at index {re.escape(str(shown))}") as info:
+            save()
+        assert "not saved" in str(info.value)
+    assert not any(tmp_path.rglob("*.npz")) and not any(tmp_path.rglob("*.json"))
+
+
+def test_infinite_information_areas_are_saved(result, tmp_path):
+    area = np.array(result.area_1sigma)
+    area[0] = math.inf  # singular information before the first useful step
+    ok = dataclasses.replace(result, area_1sigma=area, instant_crlb_trace=np.full_like(result.instant_crlb_trace, math.inf))
+    ok.save(tmp_path)
+    assert_same_result(ok, SimulationResult.load(tmp_path))
 
 
 def test_json_values_round_trip():

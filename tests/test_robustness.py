@@ -298,6 +298,34 @@ def test_closed_loop_and_figures_at_the_extremes(distance, speed, sigma):
     plt.close("all")
 
 
+@pytest.mark.parametrize(
+    "distance, sigma",
+    [(1e-3, 1e-30), (1e-3, 1e30), (1e8, 1e-30), (1e8, 1e30)],
+    ids=["1 mm, 1e-30", "1 mm, 1e30", "100 000 km, 1e-30", "100 000 km, 1e30"],
+)
+def test_the_largest_accepted_values_still_give_finite_results(distance, sigma):
+    """The loader's limits (issue 13, defect 3) are the truth: at their corners a run stays finite."""
+    from models._checks import MAX_LENGTH, SIGMA_RANGE
+
+    assert SIGMA_RANGE[0] <= sigma <= SIGMA_RANGE[1]
+    noise = NoiseModel(sigma_aoa=sigma, sigma_tdoa=sigma, sigma_sc=sigma, gamma=1.9, scan_rate=sigma)
+    corner = np.array([0.99 * MAX_LENGTH - 7 * distance, -0.99 * MAX_LENGTH + 2 * distance]) if distance > 1 else np.zeros(2)
+    angles = np.deg2rad([80.0, 95.0, 110.0])
+    teams = tuple(
+        Team(emitter=corner + [3 * distance * i, 0.0], initial_guess=corner + [3 * distance * i + 0.05 * distance, -0.03 * distance],
+             uav_positions=corner + [3 * distance * i, 0.0] + distance * np.stack([np.cos(angles), np.sin(angles)], axis=1),
+             sensors=sensors, beta=5.0, hard_radius=0.3 * distance)
+        for i, sensors in enumerate((("SC", "SC", "AOA"), "dynamic", ("TDOA", "TDOA", "TDOA")))
+    )
+    s = Scenario(teams=teams, threats=(Threat(corner + 0.5 * distance, 0.1 * distance),), noise=noise,
+                 speed=0.05 * min(distance, 1e6), turn_rate_deg=10.0)
+    r = simulate(s, steps=30, seed=3)
+    for name in ("positions", "headings", "estimates", "squared_error"):
+        assert np.all(np.isfinite(getattr(r, name))), name
+    for name in ("area_1sigma", "crlb_trace", "instant_area_1sigma", "instant_crlb_trace"):
+        assert not np.any(np.isnan(getattr(r, name))), name
+
+
 # ------------------------------------------------------------------------------------------
 # the estimator: far-off guesses, single steps, two solutions; never NaN
 

@@ -570,6 +570,57 @@ def test_invalid_values_are_located(tmp_path, old, new, field, match):
     assert err.line in lines
 
 
+# Values that are finite on their own but cannot give finite results: refused at loading,
+# naming the key (issue 13, defect 3).
+NON_FINITE_RESULTS = [
+    (lambda: make_scenario(speed=1e308), "speed", r"speed \* dt .*step length.* <= 1e\+09 m"),
+    (lambda: make_scenario(speed=2e6, dt=1e3), "speed", r"speed \* dt .*<= 1e\+09 m .*got 2e\+09 m"),
+    (lambda: make_scenario(dt=1e300, speed=1e-300), "dt", r"dt must be <= 1e\+09 s"),
+    (lambda: make_scenario(turn_rate_deg=1e-300), "turn_rate_deg", r"turn_rate_deg .*turn radius"),
+    (lambda: make_scenario(turn_rate_deg=400.0), "turn_rate_deg", r"turn_rate_deg \* dt .*<= 180"),
+    (lambda: make_scenario(clearance=1e300), "clearance", r"clearance must be <= 1e\+09"),
+    (lambda: make_team(emitter=[-1e300, 0.0]), "emitter", r"emitter must lie within 1e\+09 m"),
+    (lambda: make_team(initial_guess=[0.0, 5e9]), "initial_guess", r"initial_guess must lie within"),
+    (lambda: make_team(uav_positions=[[30e3, 0.0], [30e3, 2e15], [31e3, 1e3]]), "uav_positions", r"uav_positions must lie within .*index \(1, 1\)"),
+    (lambda: make_team(hard_radius=1e300), "hard_radius", r"hard_radius must be <= 1e\+09 m"),
+    (lambda: make_team(beta=1e308), "beta", r"beta must be <= 1e\+06"),
+    (lambda: Threat([2e12, 0.0], 500.0), "center", r"center must lie within"),
+    (lambda: Threat([0.0, 0.0], 1e300), "kappa", r"kappa must be <= 1e\+09 m"),
+    (lambda: NoiseModel(sigma_aoa=1e-200, sigma_tdoa=1e-3, sigma_sc=1e-7), "sigma_aoa", r"sigma_aoa must be in \[1e-30, 1e\+30\]"),
+    (lambda: NoiseModel(sigma_aoa=1e-6, sigma_tdoa=1e300, sigma_sc=1e-7), "sigma_tdoa", r"sigma_tdoa must be in"),
+    (lambda: NoiseModel(sigma_aoa=1e-6, sigma_tdoa=1e-3, sigma_sc=1e-300), "sigma_sc", r"sigma_sc must be in"),
+    (lambda: NoiseModel(sigma_aoa=1e-6, sigma_tdoa=1e-3, sigma_sc=1e-7, scan_rate=1e200), "scan_rate", r"scan_rate must be in"),
+    (lambda: NOISE.scaled(1e40), "sigma", r"sigma_\w+ must be in"),
+]
+
+
+@pytest.mark.parametrize("build, key, match", NON_FINITE_RESULTS, ids=[f"{k}-{i}" for i, (_, k, _m) in enumerate(NON_FINITE_RESULTS)])
+def test_values_that_cannot_give_finite_results_are_refused(build, key, match):
+    with pytest.raises(ValueError, match=match) as info:
+        build()
+    assert str(info.value).startswith(key)
+
+
+@pytest.mark.parametrize(
+    "old, new, field",
+    [
+        ("speed = 30", "speed = 1e308", "speed"),
+        ("speed = 30", "speed = 3e7\ndt = 100", "speed"),
+        ("emitter = [20000, 30000]", "emitter_km = [20000, 3e10]", "teams[1].emitter_km"),
+        ("sigma_aoa = 1e-6", "sigma_aoa_deg = 1e-200", "noise.sigma_aoa_deg"),
+        ("kappa = 500", "kappa_km = 1e297", "threats[0].kappa_km"),
+        ("hard_radius = 8000", "hard_radius = 1e300", "teams[1].hard_radius"),
+    ],
+)
+def test_values_that_cannot_give_finite_results_are_located_in_files(tmp_path, old, new, field):
+    text = MINIMAL_TOML.replace(old, new)
+    assert text != MINIMAL_TOML
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, text))
+    assert info.value.field == field, str(info.value)
+    assert info.value.line == text[: text.index(new)].count("\n") + 1
+
+
 def test_missing_keys(tmp_path):
     text = MINIMAL_TOML.replace('emitter = [20000, 30000]\n', "")
     with pytest.raises(ScenarioError, match="missing required key 'emitter' in teams\\[1\\]: give emitter \\(m\\) or emitter_km \\(km\\)") as info:
@@ -682,7 +733,7 @@ def test_dict_source_label():
 
 def awkward_scenario() -> Scenario:
     team = make_team(
-        emitter=[1 / 3, -0.0], initial_guess=[7e3 + 1e-9, 2 ** 0.5], uav_positions=[[3e4 / 7, 1e22], [-12345.6789, 0.1 + 0.2]],
+        emitter=[1 / 3, -0.0], initial_guess=[7e3 + 1e-9, 2 ** 0.5], uav_positions=[[3e4 / 7, 1e-22], [-12345.6789, 0.1 + 0.2]],
         sensors=("AOA", "AOA"), beta=0.0, hard_radius=math.pi, name='quote " back\\slash\nnewline\tä\x7f',
     )
     return Scenario(

@@ -233,8 +233,22 @@ def _arrays_of(result) -> dict[str, np.ndarray]:
             arr = arr.astype(str)
         elif arr.dtype.kind not in "biufcUS":
             raise TypeError(f"result field {name!r} has dtype {arr.dtype}, which cannot be saved without pickle")
+        if arr.dtype.kind in "fc":
+            _check_finite(name, arr, allow_inf=name in getattr(type(result), "UNBOUNDED_FIELDS", ()))
         arrays[name] = arr
     return arrays
+
+
+def _check_finite(name: str, arr: np.ndarray, *, allow_inf: bool) -> None:
+    """Refuse NaN anywhere, and infinities except ``+inf`` in the fields that mean "no information" by it."""
+    bad = np.isnan(arr) | (np.isinf(arr) & ((arr < 0) | (not allow_inf)))
+    if np.any(bad):
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        allowed = "NaN or -inf" if allow_inf else "NaN or infinite values"
+        raise ValueError(
+            f"result field {name} holds {arr[index]} at index {index} ({int(bad.sum())} such entries): a result with "
+            f"{allowed} in {name} is not saved; the run went wrong (a scenario the loader should have refused?)"
+        )
 
 
 def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:

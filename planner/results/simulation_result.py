@@ -103,6 +103,10 @@ class SimulationResult:
     metadata: dict = field(default_factory=dict)
     scenario: object = None
 
+    # Fields where +inf is a value ("no information yet"); every other number must be finite
+    # to be saved, and NaN never is.
+    UNBOUNDED_FIELDS = ("area_1sigma", "crlb_trace", "instant_area_1sigma", "instant_crlb_trace")
+
     # Names of the array fields, in order (what result.npz holds).
     @classmethod
     def array_fields(cls) -> tuple[str, ...]:

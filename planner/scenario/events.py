@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from models._checks import SENSOR_KINDS, as_float
+from models._checks import MAX_LENGTH, SENSOR_KINDS, as_float
 
 __all__ = [
     "EVENT_TYPES",
@@ -191,7 +191,7 @@ class GpsNoise:
     type: ClassVar[str] = "gps_noise"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sigma", as_float("sigma", self.sigma, nonnegative=True))
+        object.__setattr__(self, "sigma", as_float("sigma", self.sigma, nonnegative=True, maximum=MAX_LENGTH, unit="m"))
         start = _whole("start", self.start)
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "stop", _stop(self.stop, start))

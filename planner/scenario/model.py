@@ -18,7 +18,19 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from models import NoiseModel
-from models._checks import MIN_RANGE, SENSOR_KINDS, as_float, as_point, as_points, as_sensors, check_ranges
+from models._checks import (
+    MAX_BETA,
+    MAX_DURATION,
+    MAX_LENGTH,
+    MIN_RANGE,
+    SENSOR_KINDS,
+    as_float,
+    as_point,
+    as_points,
+    as_sensors,
+    check_extent,
+    check_ranges,
+)
 
 from .events import EVENT_TYPES, UavLost
 
@@ -108,6 +120,28 @@ def _as_sensors(value, n_uavs: int) -> str | tuple[str, ...]:
     return kinds
 
 
+def _check_flight_limits(speed: float, dt: float, turn_rate_deg: float) -> None:
+    """Refuse a step length, turn per step or turn radius that cannot give finite, meaningful moves."""
+    step = speed * dt
+    if not step <= MAX_LENGTH:
+        raise ValueError(
+            f"speed * dt (the step length) must be <= {MAX_LENGTH:g} m (larger values cannot give finite results), "
+            f"got {step:g} m (speed {speed:g} m/s, dt {dt:g} s)"
+        )
+    turn = turn_rate_deg * dt
+    if not turn <= 180.0:
+        raise ValueError(
+            f"turn_rate_deg * dt (the largest turn in one step) must be <= 180 deg, got {turn:g} deg "
+            f"(turn_rate_deg {turn_rate_deg:g}, dt {dt:g} s)"
+        )
+    radius = step / (2.0 * math.sin(0.5 * math.radians(turn)))
+    if not radius <= MAX_LENGTH:
+        raise ValueError(
+            f"turn_rate_deg = {turn_rate_deg:g} is too small for speed * dt = {step:g} m: the turn radius "
+            f"speed * dt / (2 sin(turn_rate * dt / 2)) would be {radius:g} m, above {MAX_LENGTH:g} m"
+        )
+
+
 # --------------------------------------------------------------------------------------------
 # the dataclasses
 
@@ -129,8 +163,8 @@ class Threat(_ValueEquality):
     kappa: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "center", _readonly(as_point("center", self.center)))
-        object.__setattr__(self, "kappa", as_float("kappa", self.kappa, positive=True))
+        object.__setattr__(self, "center", _readonly(check_extent("center", as_point("center", self.center))))
+        object.__setattr__(self, "kappa", as_float("kappa", self.kappa, positive=True, maximum=MAX_LENGTH, unit="m"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,15 +211,15 @@ class Team(_ValueEquality):
     name: str = ""
 
     def __post_init__(self) -> None:
-        emitter = as_point("emitter", self.emitter)
-        guess = as_point("initial_guess", self.initial_guess)
+        emitter = check_extent("emitter", as_point("emitter", self.emitter))
+        guess = check_extent("initial_guess", as_point("initial_guess", self.initial_guess))
         if isinstance(self.uav_positions, (Sequence, np.ndarray)) and len(self.uav_positions) == 0:
             raise ValueError("uav_positions must hold at least one UAV (a (K, 2) array, K >= 1), got an empty team")
-        positions = as_points("uav_positions", self.uav_positions)
+        positions = check_extent("uav_positions", as_points("uav_positions", self.uav_positions))
         n = positions.shape[0]
         sensors = _as_sensors(self.sensors, n)
-        beta = as_float("beta", self.beta, nonnegative=True)
-        hard_radius = as_float("hard_radius", self.hard_radius, positive=True)
+        beta = as_float("beta", self.beta, nonnegative=True, maximum=MAX_BETA)
+        hard_radius = as_float("hard_radius", self.hard_radius, positive=True, maximum=MAX_LENGTH, unit="m")
         name = _check_name("name", self.name)
 
         if np.hypot(*(guess - emitter)) < MIN_RANGE:
@@ -304,9 +338,10 @@ class Scenario(_ValueEquality):
         if not isinstance(self.noise, NoiseModel):
             raise TypeError(f"noise must be a models.NoiseModel, got {type(self.noise).__name__} {self.noise!r}")
         speed = as_float("speed", self.speed, positive=True)
-        dt = as_float("dt", self.dt, positive=True)
+        dt = as_float("dt", self.dt, positive=True, maximum=MAX_DURATION, unit="s")
         turn_rate_deg = as_float("turn_rate_deg", self.turn_rate_deg, positive=True)
-        clearance = as_float("clearance", self.clearance, positive=True)
+        clearance = as_float("clearance", self.clearance, positive=True, maximum=MAX_LENGTH, unit="m")
+        _check_flight_limits(speed, dt, turn_rate_deg)
         if not isinstance(self.information, str) or self.information not in INFORMATION_MODES:
             raise ValueError(f"information must be one of {INFORMATION_MODES}, got {self.information!r}")
         name = _check_name("name", self.name)

@@ -214,6 +214,29 @@ def test_export_qgc_wpl_and_geojson(run_dir, tmp_path):
     assert proc.returncode == 2 and "not a result directory" in proc.stderr
 
 
+@pytest.mark.parametrize("damage", ["truncated npz", "empty json", "other run's arrays"])
+def test_export_of_a_damaged_result_is_one_line_naming_the_file(run_dir, tmp_path, damage):
+    broken = tmp_path / "broken"
+    shutil.copytree(run_dir, broken)
+    if damage == "truncated npz":
+        data = (broken / "result.npz").read_bytes()
+        (broken / "result.npz").write_bytes(data[: len(data) // 2])
+        culprit = broken / "result.npz"
+    elif damage == "empty json":
+        (broken / "result.json").write_bytes(b"")
+        culprit = broken / "result.json"
+    else:  # a 3-UAV result's arrays beside the 6-UAV scenario
+        scenario = load_scenario(FIG2)
+        simulate(scenario.replace(teams=scenario.teams[:1]), steps=30).save(tmp_path / "small")
+        shutil.copy(tmp_path / "small" / "result.npz", broken / "result.npz")
+        culprit = broken / "result.npz"
+    proc = uavplan("export", broken, "--origin", "47.3977,8.5456", "--out", tmp_path / "x")
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr and str(culprit) in lines[0], lines
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
+
+
 # ---- compare, demo
 
 

@@ -7,6 +7,8 @@ import json
 import math
 import os
 import re
+import struct
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,7 @@ import pytest
 
 from planner import SimulationResult, load_scenario, simulate
 from planner._atomic import atomic_open, atomic_path, atomic_write_text, remove_stale_temporaries
+from planner.results import ResultFileError
 from planner.results_io import (
     from_json_value,
     load_result,
@@ -159,6 +162,133 @@ def test_load_errors(tmp_path):
     (tmp_path / "result.json").write_text('{"format": "something else"}')
     (tmp_path / "result.npz").write_bytes(b"")
     with pytest.raises(ValueError, match="not a uavplan result"):
+        load_result(tmp_path)
+
+
+def _damage(path: Path, how: str) -> None:
+    data = path.read_bytes()
+    if how == "empty":
+        path.write_bytes(b"")
+    elif how == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "short tail":
+        path.write_bytes(data[:-30])
+    elif how == "bit flip":  # in the compressed data of the largest array (a flipped header date is harmless)
+        with zipfile.ZipFile(path) as archive:
+            member = max(archive.infolist(), key=lambda info: info.compress_size)
+        start = member.header_offset
+        name_length, extra_length = struct.unpack("<HH", data[start + 26 : start + 30])
+        flipped = bytearray(data)
+        flipped[start + 30 + name_length + extra_length + member.compress_size // 2] ^= 0x10
+        path.write_bytes(bytes(flipped))
+    elif how == "random bytes":
+        path.write_bytes(np.random.default_rng(1).bytes(len(data)))
+    elif how == "text":
+        path.write_text("positions = [[0, 0]]\n")
+    elif how == "pickle":
+        np.savez(path, positions=np.array([object()], dtype=object))
+    else:
+        raise AssertionError(how)
+
+
+DAMAGES = ["empty", "truncated", "short tail", "bit flip", "random bytes", "text", "pickle"]
+
+
+@pytest.mark.parametrize("how", DAMAGES)
+def test_a_damaged_result_npz_is_named_with_the_reason(result, tmp_path, how):
+    result.save(tmp_path)
+    path = tmp_path / "result.npz"
+    _damage(path, how)
+    with pytest.raises(ValueError) as info:
+        load_result(tmp_path)
+    message = str(info.value)
+    assert isinstance(info.value, ResultFileError) and info.value.file == str(path)
+    assert message.startswith(f"{path}: ") and "\n" not in message and len(message) < 300, message
+    assert "allow_pickle" not in message
+    if how == "pickle":
+        assert "pickled" in message
+
+
+@pytest.mark.parametrize("how", DAMAGES[:5])
+def test_a_damaged_single_file_result_is_named_with_the_reason(result, tmp_path, how):
+    path = save_result_file(result, tmp_path / "run_00003.npz")
+    _damage(path, how)
+    with pytest.raises(ValueError, match=re.escape(str(path))):
+        load_result_file(path, scenario=result.scenario)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"", b'{"format": "uavplan-result", "format_v', b'\xff\xfe{"format"}', b"[" * 100_000 + b"]" * 100_000,
+     b'{"format": "uavplan-result", "format_version": 1, "metadata": 7}'],
+    ids=["empty", "truncated", "not UTF-8", "nested 100 000 deep", "metadata not a table"],
+)
+def test_a_damaged_result_json_is_named_with_the_reason(result, tmp_path, content):
+    result.save(tmp_path)
+    (tmp_path / "result.json").write_bytes(content)
+    with pytest.raises(ValueError, match=re.escape(str(tmp_path / "result.json")) + ": ") as info:
+        load_result(tmp_path)
+    assert "\n" not in str(info.value) and len(str(info.value)) < 300
+
+
+def _one_team(fig2_result) -> SimulationResult:
+    scenario = fig2_result.scenario
+    return simulate(scenario.replace(teams=scenario.teams[:1]), steps=12, seed=5)
+
+
+def test_arrays_that_do_not_match_the_saved_scenario_are_refused(result, tmp_path):
+    small = _one_team(result)  # 3 UAVs, 1 team
+    small.save(tmp_path / "small")
+    result.save(tmp_path / "big")  # 6 UAVs, 2 teams
+    os.replace(tmp_path / "small" / "result.npz", tmp_path / "big" / "result.npz")
+    with pytest.raises(ValueError, match=r"result\.npz.*3 UAVs.*scenario.*6 UAVs|result\.npz.*result\.json") as info:
+        load_result(tmp_path / "big")
+    assert str(tmp_path / "big") in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "field, change, match",
+    [
+        ("positions", lambda a: a[:, :3], r"holds 3 UAVs \(positions has shape \(13, 3, 2\)\).*scenario.*has 6 UAVs"),
+        ("sensors", lambda a: a[:-1], r"sensors has shape \(12, 6\).*expected \(13, 6\).*12 steps"),
+        ("estimates", lambda a: a[:, :1], r"holds 1 team \(estimates has shape \(13, 1, 2\)\).*scenario.*has 2 teams"),
+        ("planning_time", lambda a: a[:5], r"planning_time has shape \(5,\).*expected \(12,\)"),
+        ("team_of_uav", lambda a: a[::-1].copy(), r"team_of_uav .*does not match the scenario"),
+        ("emitters", lambda a: a + 1.0, r"emitters .*do not match the scenario"),
+        ("active", lambda a: a.astype(float), r"active has dtype float64.*expected bool"),
+    ],
+)
+def test_every_array_is_checked_against_the_scenario(result, tmp_path, field, change, match):
+    changed = change(np.asarray(getattr(result, field)))
+    # The changed array saved with the document of the good result, as if from another run
+    # (the document describes the changed array, so only the scenario can tell).
+    result.save(tmp_path)
+    with np.load(tmp_path / "result.npz", allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    arrays[field] = changed
+    np.savez_compressed(tmp_path / "result.npz", **arrays)
+    document = json.loads((tmp_path / "result.json").read_text())
+    document["arrays"][field] = {"dtype": changed.dtype.str, "shape": list(changed.shape)}
+    (tmp_path / "result.json").write_text(json.dumps(document))
+    with pytest.raises(ValueError, match=match) as info:
+        load_result(tmp_path)
+    assert str(tmp_path / "result.npz") in str(info.value)
+    # The single-file form is checked against the scenario it is read with.
+    path = save_result_file(result, tmp_path / "run.npz")
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    arrays[field] = changed
+    np.savez_compressed(path, **arrays)
+    with pytest.raises(ValueError, match=match):
+        load_result_file(path, scenario=result.scenario)
+
+
+def test_metadata_steps_must_match_the_arrays(result, tmp_path):
+    result.save(tmp_path)
+    document = json.loads((tmp_path / "result.json").read_text())
+    document["metadata"]["steps"] = 40
+    (tmp_path / "result.json").write_text(json.dumps(document))
+    with pytest.raises(ValueError, match=r"steps.*40.*12"):
         load_result(tmp_path)
 
 

@@ -12,6 +12,7 @@ from .files import (
     FORMAT_VERSION,
     RESULT_ARRAYS,
     RESULT_JSON,
+    ResultFileError,
     from_json_value,
     result_summary,
     to_json_value,
@@ -21,6 +22,7 @@ from .simulation_result import SimulationResult, load_result, load_result_file, 
 
 __all__ = [
     "SimulationResult",
+    "ResultFileError",
     "RESULT_ARRAYS",
     "RESULT_JSON",
     "FORMAT",

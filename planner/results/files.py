@@ -47,6 +47,7 @@ from .._atomic import atomic_write_bytes, atomic_write_text
 from ..scenario import scenario_from_dict, scenario_to_dict
 
 __all__ = [
+    "ResultFileError",
     "RESULT_ARRAYS",
     "RESULT_JSON",
     "FORMAT",
@@ -68,6 +69,31 @@ RESULT_JSON = "result.json"
 FORMAT = "uavplan-result"
 FORMAT_VERSION = 1
 _JSON_KEY = "__json__"  # the JSON document inside a single-file result
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+class ResultFileError(ValueError):
+    """A saved result that cannot be read: damaged, not a uavplan result, or inconsistent.
+
+    Attributes
+    ----------
+    file : str
+        The file at fault (``result.npz``, ``result.json`` or a single-file result).
+    reason : str
+        What is wrong with it.
+    """
+
+    def __init__(self, file, reason: str):
+        self.file, self.reason = str(file), reason
+        super().__init__(f"{file}: {reason}")
+
+    def __reduce__(self):
+        return type(self), (self.file, self.reason)
+
+
+def _brief(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 120 else text[:117] + "..."
 
 
 # --------------------------------------------------------------------------------------------
@@ -258,11 +284,111 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 
 def _read_npz(path: Path, names) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as data:
-        missing = [name for name in names if name not in data.files]
-        if missing:
-            raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; not a complete uavplan result")
-        return {name: data[name] for name in data.files}
+    """Every array of a ``.npz`` result; a damaged or foreign file is a :class:`ResultFileError`."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(_ZIP_MAGIC))
+    except OSError as exc:
+        raise ResultFileError(path, f"cannot read it: {exc.strerror or exc}") from None
+    if not head:
+        raise ResultFileError(path, "empty file (0 bytes), not a saved result: the run that wrote it did not finish")
+    if head != _ZIP_MAGIC:
+        raise ResultFileError(path, "not a .npz archive (it does not start like one): damaged, or not a uavplan result")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}  # reading decompresses: damage shows here
+    except ValueError as exc:
+        if "pickle" in str(exc):
+            raise ResultFileError(path, "holds pickled (object) arrays, which uavplan never writes: not a uavplan result") from None
+        raise ResultFileError(path, f"damaged: {_brief(exc)}") from None
+    except Exception as exc:  # noqa: BLE001 - zipfile.BadZipFile, EOFError, zlib.error, struct.error, OSError ...
+        raise ResultFileError(path, f"damaged or truncated ({type(exc).__name__}: {_brief(exc)})") from None
+    missing = [name for name in names if name not in arrays]
+    if missing:
+        shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
+        raise ResultFileError(path, f"missing array(s) {shown}; not a complete uavplan result")
+    return arrays
+
+
+def _read_json(path: Path) -> dict:
+    """The JSON document of ``result.json``; a damaged file is a :class:`ResultFileError`."""
+    try:
+        text = path.read_bytes().decode("utf-8")
+        return json.loads(text)
+    except UnicodeDecodeError:
+        raise ResultFileError(path, "not UTF-8 text: damaged, or not a uavplan result") from None
+    except json.JSONDecodeError as exc:
+        raise ResultFileError(path, f"invalid JSON ({'empty file' if not text.strip() else _brief(exc)}): damaged or truncated") from None
+    except RecursionError:
+        raise ResultFileError(path, "nested too deeply to read: not a uavplan result") from None
+    except OSError as exc:
+        raise ResultFileError(path, f"cannot read it: {exc.strerror or exc}") from None
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _check_arrays(result_class, arrays: dict, document: dict, scenario, npz_source: str, json_source: str) -> None:
+    """The arrays against the scenario (UAVs, teams), against each other (steps) and against the document."""
+    expected_shapes = getattr(result_class, "expected_shapes", None)
+    positions, estimates = arrays["positions"], arrays["estimates"]
+    if positions.ndim != 3 or positions.shape[0] < 1 or positions.shape[2] != 2:
+        raise ResultFileError(npz_source, f"positions has shape {positions.shape}, expected (steps + 1, UAVs, 2)")
+    if estimates.ndim != 3 or estimates.shape[2] != 2:
+        raise ResultFileError(npz_source, f"estimates has shape {estimates.shape}, expected (steps + 1, teams, 2)")
+    steps = positions.shape[0] - 1
+    if scenario is not None:
+        n_uavs, n_teams, against = scenario.n_uavs, scenario.n_teams, f"the scenario ({json_source})"
+        if positions.shape[1] != n_uavs:
+            raise ResultFileError(
+                npz_source,
+                f"holds {_count(positions.shape[1], 'UAV')} (positions has shape {positions.shape}) but {against} has "
+                f"{_count(n_uavs, 'UAV')}: "
+                f"the files come from different runs",
+            )
+        if estimates.shape[1] != n_teams:
+            raise ResultFileError(
+                npz_source,
+                f"holds {_count(estimates.shape[1], 'team')} (estimates has shape {estimates.shape}) but {against} has "
+                f"{_count(n_teams, 'team')}",
+            )
+    else:
+        n_uavs, n_teams, against = positions.shape[1], estimates.shape[1], "its positions and estimates"
+    if expected_shapes is not None:
+        for name, (shape, kind) in expected_shapes(steps, n_uavs, n_teams).items():
+            arr = arrays[name]
+            if arr.shape != shape:
+                raise ResultFileError(
+                    npz_source,
+                    f"{name} has shape {arr.shape}, expected {shape}: {against} has {n_uavs} UAVs in {n_teams} teams "
+                    f"and positions {steps} steps",
+                )
+            if arr.dtype.kind != kind and not (kind == "i" and arr.dtype.kind == "u"):
+                names = {"f": "float", "b": "bool", "i": "integer", "U": "text"}
+                raise ResultFileError(npz_source, f"{name} has dtype {arr.dtype}, expected {names[kind]}")
+    if scenario is not None:
+        if not np.array_equal(arrays["team_of_uav"], scenario.team_of_uav):
+            raise ResultFileError(
+                npz_source, f"team_of_uav {arrays['team_of_uav'].tolist()} does not match the scenario's teams {scenario.team_of_uav.tolist()}"
+            )
+        if not np.array_equal(arrays["emitters"], scenario.emitters):
+            raise ResultFileError(npz_source, f"the emitters {arrays['emitters'].tolist()} do not match the scenario's {scenario.emitters.tolist()}")
+    described = document.get("arrays")
+    if isinstance(described, dict):
+        for name in result_class.array_fields():
+            spec = described.get(name)
+            arr = arrays[name]
+            if isinstance(spec, dict) and (list(arr.shape) != spec.get("shape") or arr.dtype.str != spec.get("dtype")):
+                raise ResultFileError(
+                    npz_source,
+                    f"{name} has shape {arr.shape} and dtype {arr.dtype.str}, but {json_source} describes shape "
+                    f"{tuple(spec.get('shape') or ())} and dtype {spec.get('dtype')}: the two files come from different runs",
+                )
+    metadata = document.get("metadata")
+    meta_steps = metadata.get("steps") if isinstance(metadata, dict) else None
+    if isinstance(meta_steps, int) and not isinstance(meta_steps, bool) and meta_steps != steps:
+        raise ResultFileError(json_source, f"metadata says steps = {meta_steps} but the arrays hold {steps} steps")
 
 
 def _document(result, *, with_scenario: bool = True) -> dict[str, Any]:
@@ -284,20 +410,26 @@ def _document(result, *, with_scenario: bool = True) -> dict[str, Any]:
 
 def _check_document(document, source: str) -> None:
     if not isinstance(document, dict) or document.get("format") != FORMAT:
-        raise ValueError(f"{source}: not a uavplan result (expected \"format\": {FORMAT!r})")
+        raise ResultFileError(source, f"not a uavplan result (expected \"format\": {FORMAT!r})")
     version = document.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise ValueError(
-            f"{source}: result format_version {version!r} is not supported by this uavplan "
-            f"(reads versions <= {FORMAT_VERSION})"
+        raise ResultFileError(
+            source,
+            f"result format_version {version!r} is not supported by this uavplan (reads versions <= {FORMAT_VERSION})",
         )
+    if not isinstance(document.get("metadata", {}), (dict, type(None))):
+        raise ResultFileError(source, f"\"metadata\" must be a JSON object, got {type(document['metadata']).__name__}")
 
 
-def _build_result(result_class, arrays: dict[str, np.ndarray], document: dict, source: str, scenario=None):
+def _build_result(result_class, arrays: dict[str, np.ndarray], document: dict, source: str, scenario=None, npz_source=None):
     if scenario is None and document.get("scenario") is not None:
         scenario = scenario_from_dict(document["scenario"], source=f"{source} (scenario)")
+    _check_arrays(result_class, arrays, document, scenario, npz_source or source, source)
     fields = {name: arrays[name] for name in result_class.array_fields()}
-    metadata = from_json_value(document.get("metadata") or {})
+    try:
+        metadata = from_json_value(document.get("metadata") or {})
+    except (RecursionError, TypeError, ValueError) as exc:
+        raise ResultFileError(source, f"unreadable metadata ({type(exc).__name__}: {_brief(exc)})") from None
     return result_class(**fields, metadata=metadata, scenario=scenario)
 
 
@@ -349,14 +481,10 @@ def read_result(out_dir: str | os.PathLike, result_class):
     for path in (json_path, npz_path):
         if not path.is_file():
             raise FileNotFoundError(f"{path} not found: {out} is not a saved uavplan result directory")
-    with open(json_path, encoding="utf-8") as fh:
-        try:
-            document = json.load(fh)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{json_path}: invalid JSON: {exc}") from exc
+    document = _read_json(json_path)
     _check_document(document, str(json_path))
     arrays = _read_npz(npz_path, result_class.array_fields())
-    return _build_result(result_class, arrays, document, str(json_path))
+    return _build_result(result_class, arrays, document, str(json_path), npz_source=str(npz_path))
 
 
 def write_result_file(result, path: str | os.PathLike, *, with_scenario: bool = False, extra: dict | None = None) -> Path:
@@ -387,7 +515,10 @@ def read_result_file(path: str | os.PathLike, result_class, scenario=None):
     """
     path = Path(path)
     arrays = _read_npz(path, result_class.array_fields() + (_JSON_KEY,))
-    document = json.loads(str(arrays.pop(_JSON_KEY)))
+    try:
+        document = json.loads(str(arrays.pop(_JSON_KEY)))
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise ResultFileError(path, f"its JSON document is damaged ({type(exc).__name__}: {_brief(exc)})") from None
     _check_document(document, str(path))
     result = _build_result(result_class, arrays, document, str(path), scenario=scenario)
     return result, from_json_value(document.get("extra") or {})

@@ -112,6 +112,22 @@ class SimulationResult:
     def array_fields(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls) if f.name not in ("metadata", "scenario"))
 
+    @classmethod
+    def expected_shapes(cls, steps: int, n_uavs: int, n_teams: int) -> dict[str, tuple[tuple[int, ...], str]]:
+        """Shape and dtype kind (numpy ``dtype.kind``) of every array field of a run of this size."""
+        T, S, U, N = steps + 1, steps, n_uavs, n_teams
+        shapes = {
+            "positions": ((T, U, 2), "f"), "headings": ((T, U), "f"), "sensors": ((T, U), "U"),
+            "estimates": ((T, N, 2), "f"), "area_1sigma": ((T, N), "f"), "squared_error": ((T, N), "f"),
+            "crlb_trace": ((T, N), "f"), "instant_area_1sigma": ((T, N), "f"), "instant_crlb_trace": ((T, N), "f"),
+            "estimator_success": ((T, N), "b"), "planning_time": ((S,), "f"), "keep_out_active": ((S, U), "b"),
+            "singular": ((S, N), "b"), "solver_status": ((S,), "U"), "solver_iterations": ((S,), "i"),
+            "solver_time": ((S,), "f"), "fallback": ((S,), "b"), "active": ((T, U), "b"), "measured": ((T, U), "b"),
+            "can_localize": ((T, N), "b"), "team_of_uav": ((U,), "i"), "emitters": ((N, 2), "f"),
+        }
+        assert set(shapes) == set(cls.array_fields())
+        return shapes
+
     def save(self, out_dir) -> None:
         """Write ``result.npz`` and ``result.json`` into ``out_dir`` (see :mod:`planner.results.files`)."""
         write_result(self, out_dir)
@@ -140,7 +156,9 @@ def load_result(out_dir: str | os.PathLike) -> SimulationResult:
     """Read a result written by :func:`save_result` (or ``uavplan run``): arrays, dtypes, metadata and scenario as saved.
 
     Raises ``FileNotFoundError`` if ``out_dir`` does not hold ``result.npz`` and
-    ``result.json``, ``ValueError`` if they are not a (complete) uavplan result.
+    ``result.json``; :class:`~planner.results.files.ResultFileError` (a ``ValueError``)
+    naming the file and the reason if one is damaged, not a uavplan result, or if its arrays
+    do not fit the saved scenario (UAV count, team count, step count, dtypes).
     """
     return read_result(out_dir, SimulationResult)
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -119,3 +121,99 @@ def test_export_checks_its_arguments(saved, tmp_path):
         export(out, (100.0, 0.0), out_dir=tmp_path)
     with pytest.raises(FileNotFoundError):
         export(tmp_path / "missing", ORIGIN)
+
+
+# ---- altitudes and coordinates that cannot make a mission (issue 13, defect 4)
+
+
+@pytest.mark.parametrize(
+    "origin, altitude, match",
+    [
+        (ORIGIN, 1e300, "altitude"),
+        (ORIGIN, -1e6, "altitude"),
+        (ORIGIN, 45_000.0, "altitude"),
+        ((47.3977, 8.5456, 1e300), 100.0, "origin altitude"),
+        ((47.3977, 8.5456, -20_000.0), 100.0, "origin altitude"),
+        ("-34.9,138.6,1e300", 100.0, "origin altitude"),
+    ],
+)
+def test_altitudes_outside_a_sane_range_are_refused_before_writing(saved, tmp_path, origin, altitude, match):
+    _, out = saved
+    for fmt in ("qgc-wpl", "geojson"):
+        with pytest.raises(ValueError, match=match):
+            export(out, origin, fmt=fmt, out_dir=tmp_path / fmt, altitude=altitude)
+        assert not (tmp_path / fmt).exists() or not any((tmp_path / fmt).iterdir())
+
+
+def test_a_path_with_no_finite_geodetic_position_is_refused(saved, tmp_path):
+    result, _ = saved
+    positions = np.array(result.positions)
+    positions[7, 2] = [1e300, -1e300]
+    far = dataclasses.replace(result, positions=positions)
+    for fmt in ("qgc-wpl", "geojson"):
+        with pytest.raises(ValueError, match=r"UAV 3 .*step 7|step 7.*UAV 3") as info:
+            export(far, ORIGIN, fmt=fmt, out_dir=tmp_path, every=1)
+        assert "finite" in str(info.value)
+    assert not any(tmp_path.iterdir())
+
+
+def test_sane_altitudes_are_exported(saved, tmp_path):
+    _, out = saved
+    for origin, altitude in (((-34.9, 138.6, -400.0), 25_000.0), ((27.99, 86.93, 8_800.0), -5_000.0)):
+        (path,) = export(out, origin, fmt="geojson", out_dir=tmp_path, altitude=altitude)
+        doc = json.loads(path.read_text())
+        heights = {c[2] for f in doc["features"] if f["geometry"]["type"] == "LineString" for c in f["geometry"]["coordinates"]}
+        assert heights == {origin[2] + altitude}
+
+
+# ---- the antimeridian (issue 13, defect 5)
+
+
+def _crossing(result, east: float, north: float, back: bool = False):
+    """Every UAV flies from ``east`` m west of the origin to as far east (and back, with ``back``)."""
+    T, U = result.positions.shape[:2]
+    s = np.linspace(0.0, 1.0, T)
+    x = -east + 2 * east * ((1.0 - np.abs(2 * s - 1)) if back else s)
+    positions = np.stack([np.broadcast_to(x[:, None], (T, U)), np.broadcast_to(north * np.arange(U)[None, :], (T, U))], axis=-1)
+    return dataclasses.replace(result, positions=np.ascontiguousarray(positions))
+
+
+def _lines(path):
+    doc = json.loads(path.read_text())
+    return [f for f in doc["features"] if f["properties"]["kind"] == "path"]
+
+
+@pytest.mark.parametrize("origin", [(-16.5, 179.99, 0.0), (64.0, -179.995, 30.0), (0.0, 180.0, 0.0)], ids=["Fiji", "Bering", "on it"])
+def test_paths_across_the_antimeridian_are_split(saved, tmp_path, origin):
+    result, _ = saved
+    crossing = _crossing(result, east=4000.0, north=300.0)
+    (path,) = export(crossing, origin, fmt="geojson", out_dir=tmp_path, every=1)
+    for u, feature in enumerate(_lines(path)):
+        geometry = feature["geometry"]
+        assert geometry["type"] == "MultiLineString", geometry["type"]
+        parts = [np.array(part) for part in geometry["coordinates"]]
+        assert len(parts) == 2
+        west_side, east_side = parts  # flying east: from +179.x through 180 to -179.x
+        assert np.all(west_side[:, 0] > 0) and np.all(east_side[:, 0] < 0)
+        assert west_side[-1, 0] == 180.0 and east_side[0, 0] == -180.0
+        assert west_side[-1, 1] == east_side[0, 1] and west_side[-1, 2] == east_side[0, 2]
+        for part in parts:
+            assert np.all(np.abs(np.diff(part[:, 0])) < 180.0)
+        # The split adds the two points on the antimeridian and drops nothing.
+        inner = np.concatenate([west_side[:-1], east_side[1:]])
+        back = local_of(inner[:, 1], inner[:, 0], inner[:, 2], origin)
+        np.testing.assert_allclose(back, crossing.positions[:, u], atol=1e-6, rtol=0)
+        # The crossing point lies on the straight segment between its neighbours.
+        lat = west_side[-1, 1]
+        assert min(west_side[-2, 1], east_side[1, 1]) - 1e-12 <= lat <= max(west_side[-2, 1], east_side[1, 1]) + 1e-12
+
+
+def test_a_path_that_crosses_twice_has_three_parts_and_one_that_does_not_stays_a_line(saved, tmp_path):
+    result, _ = saved
+    (path,) = export(_crossing(result, east=2000.0, north=100.0, back=True), (10.0, -179.99, 0.0), fmt="geojson", out_dir=tmp_path, every=1)
+    for feature in _lines(path):
+        parts = feature["geometry"]["coordinates"]
+        assert feature["geometry"]["type"] == "MultiLineString" and len(parts) == 3
+        assert [np.sign(part[1][0]) for part in parts] == [1, -1, 1]
+    (path,) = export(_crossing(result, east=2000.0, north=100.0), (10.0, 170.0, 0.0), fmt="geojson", out_dir=tmp_path, every=1)
+    assert {f["geometry"]["type"] for f in _lines(path)} == {"LineString"}

@@ -32,6 +32,7 @@ import json
 import math
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,13 +40,29 @@ import numpy as np
 from .._atomic import atomic_write_text
 from .simulation_result import SimulationResult
 
-__all__ = ["FORMATS", "DEFAULT_EVERY", "DEFAULT_ALTITUDE", "export", "local_to_geodetic", "parse_origin", "waypoint_indices"]
+__all__ = [
+    "FORMATS",
+    "DEFAULT_EVERY",
+    "DEFAULT_ALTITUDE",
+    "ALTITUDE_RANGE",
+    "ORIGIN_ALTITUDE_RANGE",
+    "export",
+    "local_to_geodetic",
+    "parse_origin",
+    "split_antimeridian",
+    "waypoint_indices",
+]
 
 FORMATS = ("qgc-wpl", "geojson")
 DEFAULT_EVERY = 10
 """Keep every 10th step (300 m apart at 30 m/s and 1 s steps), plus the last one."""
 DEFAULT_ALTITUDE = 100.0
 """m above the home position (the origin)."""
+
+ORIGIN_ALTITUDE_RANGE = (-1_000.0, 10_000.0)
+"""m, ellipsoidal height of the origin (home): from below the Dead Sea to above Everest."""
+ALTITUDE_RANGE = (-10_000.0, 30_000.0)
+"""m, flight altitude above home: no UAV flies 10 km below its home or 30 km above it."""
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_FRAME_GLOBAL = 0
@@ -79,12 +96,22 @@ def _check_origin(origin) -> tuple[float, float, float]:
         raise ValueError(f"origin latitude must be in [-90, 90] degrees, got {lat}")
     if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
         raise ValueError(f"origin longitude must be in [-180, 180] degrees, got {lon}")
-    if not math.isfinite(alt):
-        raise ValueError(f"origin altitude must be finite (m), got {alt}")
+    low, high = ORIGIN_ALTITUDE_RANGE
+    if not (math.isfinite(alt) and low <= alt <= high):
+        raise ValueError(f"origin altitude must be in [{low:g}, {high:g}] m (ellipsoidal), got {alt:g}")
     return lat, lon, alt
 
 
-def local_to_geodetic(points, origin, height: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _check_altitude(altitude) -> float:
+    if isinstance(altitude, bool) or not isinstance(altitude, (int, float, np.integer, np.floating)):
+        raise ValueError(f"altitude must be a number of metres above home, got {altitude!r}")
+    low, high = ALTITUDE_RANGE
+    if not (math.isfinite(altitude) and low <= altitude <= high):
+        raise ValueError(f"altitude must be in [{low:g}, {high:g}] m above home, got {float(altitude):g}")
+    return float(altitude)
+
+
+def local_to_geodetic(points, origin, height: float = 0.0, *, check: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Geodetic coordinates of local east-north points at ``height`` above the origin.
 
     Parameters
@@ -94,6 +121,8 @@ def local_to_geodetic(points, origin, height: float = 0.0) -> tuple[np.ndarray, 
     origin : (lat_deg, lon_deg, alt_m)
     height : float, m
         Height of the points above the origin's ellipsoidal height.
+    check : bool
+        Raise ``ValueError`` if a result is not finite (else it is returned as NaN).
 
     Returns
     -------
@@ -115,13 +144,19 @@ def local_to_geodetic(points, origin, height: float = 0.0) -> tuple[np.ndarray, 
         raise ValueError("points must be finite")
     target = alt0 + float(height)
     up = np.full(pts.shape[0], float(height))
-    for _ in range(50):
-        lat, lon, alt = pymap3d.enu2geodetic(pts[:, 0], pts[:, 1], up, lat0, lon0, alt0)
-        miss = target - np.asarray(alt, dtype=float)
-        if np.all(np.abs(miss) < 1e-9):
-            break
-        up = up + miss
-    return np.asarray(lat, dtype=float), np.asarray(lon, dtype=float), np.full(pts.shape[0], target)
+    with np.errstate(all="ignore"):  # far-off points overflow inside pymap3d: they come out NaN
+        for _ in range(50):
+            lat, lon, alt = pymap3d.enu2geodetic(pts[:, 0], pts[:, 1], up, lat0, lon0, alt0)
+            miss = target - np.asarray(alt, dtype=float)
+            if np.all((np.abs(miss) < 1e-9) | ~np.isfinite(miss)):  # converged (or NaN: no answer)
+                break
+            up = up + miss
+    lat, lon = np.asarray(lat, dtype=float).reshape(-1), np.asarray(lon, dtype=float).reshape(-1)
+    alt = np.where(np.isfinite(lat) & np.isfinite(lon) & np.isfinite(miss), target, np.nan)
+    if check and not np.all(np.isfinite(alt)):
+        j = int(np.flatnonzero(~np.isfinite(alt))[0])
+        raise ValueError(f"points[{j}] = {pts[j].tolist()} m has no finite geodetic position from the origin {origin}")
+    return lat, lon, alt
 
 
 def waypoint_indices(steps: int, every: int) -> np.ndarray:
@@ -173,25 +208,31 @@ def export(
     result_dir : path or SimulationResult
         A directory written by :meth:`SimulationResult.save` / ``uavplan run`` (or the result).
     origin : (lat_deg, lon_deg[, alt_m]) or "LAT,LON[,ALT]"
-        Geodetic position of the local frame's origin (WGS 84; altitude ellipsoidal, m).
+        Geodetic position of the local frame's origin (WGS 84; altitude ellipsoidal, m, in
+        :data:`ORIGIN_ALTITUDE_RANGE`).
     fmt : {"qgc-wpl", "geojson"}
     out_dir : path, optional
         Where to write; default ``result_dir`` (required when passing a result object).
     every : int
         Keep every ``every``-th step (and the last).
     altitude : float, m
-        Flight altitude above the origin (home).
+        Flight altitude above the origin (home), in :data:`ALTITUDE_RANGE`.
 
     Returns
     -------
     list of Path
         The files written.
+
+    Raises
+    ------
+    ValueError
+        A bad format, origin or altitude, or a waypoint without a finite geodetic position;
+        nothing is written then.
     """
     if fmt not in FORMATS:
         raise ValueError(f"fmt must be one of {FORMATS}, got {fmt!r}")
     origin = parse_origin(origin) if isinstance(origin, str) else _check_origin(origin)
-    if not (isinstance(altitude, (int, float)) and not isinstance(altitude, bool) and math.isfinite(altitude)):
-        raise ValueError(f"altitude must be a finite number of metres, got {altitude!r}")
+    altitude = _check_altitude(altitude)
     if isinstance(result_dir, SimulationResult):
         result = result_dir
         if out_dir is None:
@@ -199,54 +240,125 @@ def export(
     else:
         result = SimulationResult.load(result_dir)
     out = Path(out_dir if out_dir is not None else result_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    ks = waypoint_indices(result.steps, every)
     source = os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None
-    if fmt == "qgc-wpl":
-        return _write_wpl(result, out, ks, origin, float(altitude))
-    return [_write_geojson(result, out, ks, origin, float(altitude), every, source)]
+    mission = _mission(result, origin, altitude, every, source)  # every coordinate checked before any file
+    out.mkdir(parents=True, exist_ok=True)
+    return _WRITERS[fmt](mission, out)
 
 
-def _write_wpl(result, out: Path, ks: np.ndarray, origin, altitude: float) -> list[Path]:
-    """One QGC WPL 110 mission per UAV: ``uav_NN.waypoints``."""
+# --------------------------------------------------------------------------------------------
+# the mission in geodetic coordinates, checked; then one writer per format
+
+
+@dataclass(frozen=True)
+class _Mission:
+    """What every format writes: the kept steps of every UAV in geodetic coordinates."""
+
+    result: SimulationResult
+    origin: tuple[float, float, float]
+    altitude: float
+    every: int
+    source: str | None
+    steps: np.ndarray  # (K,) kept step indices
+    lat: np.ndarray  # (U, K) deg
+    lon: np.ndarray  # (U, K) deg
+    height: np.ndarray  # (U, K) m, ellipsoidal
+
+
+def _mission(result, origin, altitude: float, every: int, source) -> _Mission:
+    ks = waypoint_indices(result.steps, every)
     positions = np.asarray(result.positions, dtype=float)
+    paths = [local_to_geodetic(positions[ks, u, :], origin, altitude, check=False) for u in range(positions.shape[1])]
+    lat, lon, height = (np.array([p[i] for p in paths]).reshape(len(paths), len(ks)) for i in range(3))
+    bad = ~(np.isfinite(lat) & np.isfinite(lon) & np.isfinite(height))
+    if np.any(bad):
+        u, j = (int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"UAV {u + 1} has no finite geodetic position at step {int(ks[j])} (local {positions[ks[j], u].tolist()} m "
+            f"from the origin {origin}); nothing was written"
+        )
+    return _Mission(result, origin, float(altitude), int(every), source, ks, lat, lon, height)
+
+
+def _ground_point(xy, origin) -> list[float]:
+    """``[lon, lat, height]`` of a local ground point at the origin's height (GeoJSON order)."""
+    la, lo, h = (float(v[0]) for v in local_to_geodetic(np.asarray(xy, dtype=float)[None], origin, 0.0))
+    return [lo, la, h]
+
+
+def _write_wpl(mission: _Mission, out: Path) -> list[Path]:
+    """One QGC WPL 110 mission per UAV: ``uav_NN.waypoints``."""
     written = []
-    for u in range(positions.shape[1]):
-        lat, lon, _ = local_to_geodetic(positions[ks, u, :], origin, altitude)
+    for u in range(mission.lat.shape[0]):
         path = out / f"uav_{u:02d}.waypoints"
-        atomic_write_text(path, _wpl_text(origin, lat, lon, altitude))
+        atomic_write_text(path, _wpl_text(mission.origin, mission.lat[u], mission.lon[u], mission.altitude))
         written.append(path)
     return written
 
 
-def _write_geojson(result, out: Path, ks: np.ndarray, origin, altitude: float, every: int, source) -> Path:
-    """``mission.geojson``: a LineString per UAV, points for the emitters, estimates and threats."""
-    positions = np.asarray(result.positions, dtype=float)
+def split_antimeridian(coordinates: Sequence[Sequence[float]]) -> list[list[list[float]]]:
+    """A line of ``[lon, lat, height]`` points split where it crosses longitude +/-180 (RFC 7946, 3.1.9).
+
+    Between two consecutive points more than 180 degrees of longitude apart the line takes
+    the short way, across the antimeridian: the crossing point is interpolated linearly in
+    (unwrapped) longitude, latitude and height, and ends one part at +/-180 and starts the
+    next at -/+180. A line that never crosses is returned as one part.
+
+    >>> split_antimeridian([[179.0, 0.0, 0.0], [-179.0, 2.0, 0.0]])
+    [[[179.0, 0.0, 0.0], [180.0, 1.0, 0.0]], [[-180.0, 1.0, 0.0], [-179.0, 2.0, 0.0]]]
+    """
+    parts: list[list[list[float]]] = [[]]
+    previous = None
+    for point in coordinates:
+        point = [float(v) for v in point]
+        if previous is not None and abs(point[0] - previous[0]) > 180.0:
+            side = 180.0 if previous[0] > 0 else -180.0  # the meridian on the previous point's side
+            unwrapped = point[0] + (360.0 if side > 0 else -360.0)
+            f = (side - previous[0]) / (unwrapped - previous[0])
+            lat = previous[1] + f * (point[1] - previous[1])
+            height = previous[2] + f * (point[2] - previous[2])
+            parts[-1].append([side, lat, height])
+            parts.append([[-side, lat, height]])
+        parts[-1].append(point)
+        previous = point
+    return parts
+
+
+def _line_geometry(coordinates: list[list[float]]) -> dict:
+    parts = split_antimeridian(coordinates)
+    if len(parts) == 1:
+        return {"type": "LineString", "coordinates": parts[0]}
+    return {"type": "MultiLineString", "coordinates": parts}
+
+
+def _write_geojson(mission: _Mission, out: Path) -> list[Path]:
+    """``mission.geojson``: a LineString per UAV (split at the antimeridian), points for the emitters, estimates and threats."""
+    result, origin = mission.result, mission.origin
     scenario = result.scenario
     team_names = [t.name for t in scenario.teams] if scenario is not None else []
+    sensors = np.asarray(result.sensors)
     features = []
-    for u in range(positions.shape[1]):
-        lat, lon, alt = local_to_geodetic(positions[ks, u, :], origin, altitude)
+    for u in range(mission.lat.shape[0]):
         team = int(result.team_of_uav[u])
+        coordinates = [[lo, la, h] for la, lo, h in zip(mission.lat[u].tolist(), mission.lon[u].tolist(), mission.height[u].tolist())]
         features.append(
             {
                 "type": "Feature",
-                "geometry": {"type": "LineString", "coordinates": [[lo, la, h] for la, lo, h in zip(lat.tolist(), lon.tolist(), alt.tolist())]},
+                "geometry": _line_geometry(coordinates),
                 "properties": {
                     "kind": "path",
                     "uav": u,
                     "team": team,
                     "team_name": team_names[team] if team < len(team_names) else "",
-                    "sensors": _sensor_list(np.asarray(result.sensors)[:, u]),
-                    "altitude_above_home_m": altitude,
-                    "steps": [int(k) for k in ks],
+                    "sensors": _sensor_list(sensors[:, u]),
+                    "altitude_above_home_m": mission.altitude,
+                    "steps": [int(k) for k in mission.steps],
                 },
             }
         )
 
     def point(xy, **properties):
-        la, lo, h = (float(v[0]) for v in local_to_geodetic(np.asarray(xy, dtype=float)[None], origin, 0.0))
-        return {"type": "Feature", "geometry": {"type": "Point", "coordinates": [lo, la, h]}, "properties": properties}
+        return {"type": "Feature", "geometry": {"type": "Point", "coordinates": _ground_point(xy, origin)}, "properties": properties}
 
     final_error = np.sqrt(result.squared_error[-1])
     for i, emitter in enumerate(np.asarray(result.emitters, dtype=float)):
@@ -264,10 +376,14 @@ def _write_geojson(result, out: Path, ks: np.ndarray, origin, altitude: float, e
         "features": features,
         "properties": {
             "origin": {"lat_deg": origin[0], "lon_deg": origin[1], "alt_m": origin[2]},
-            "every": int(every),
-            "source": source,
+            "every": mission.every,
+            "source": mission.source,
         },
     }
     path = out / "mission.geojson"
     atomic_write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
-    return path
+    return [path]
+
+
+_WRITERS = {"qgc-wpl": _write_wpl, "geojson": _write_geojson}
+"""``fmt`` -> ``writer(mission, out_dir) -> list of Path``; a new format adds its writer here."""

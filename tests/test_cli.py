@@ -214,6 +214,57 @@ def test_export_qgc_wpl_and_geojson(run_dir, tmp_path):
     assert proc.returncode == 2 and "not a result directory" in proc.stderr
 
 
+@pytest.mark.parametrize(
+    "argv, origin",
+    [
+        (["--origin", "-34.9,138.6"], "-34.9,138.6"),  # Adelaide: south
+        (["--origin", "-34.6,-58.4,25"], "-34.6,-58.4,25"),  # Buenos Aires: south and west, with altitude
+        (["--origin", "40.7,-74.0"], "40.7,-74.0"),  # New York: west
+        (["--origin", "-.5,-.5"], "-.5,-.5"),
+        (["--origin", "-33.9, 18.4, 10"], "-33.9, 18.4, 10"),  # one argument with spaces
+        (["--orig", "-1e1,2e1"], "-1e1,2e1"),  # an abbreviated option
+        (["--origin=-12.0,-77.0"], "-12.0,-77.0"),  # the spelling that always worked
+    ],
+)
+def test_export_origin_accepts_southern_and_western_coordinates(argv, origin):
+    from planner.cli import build_parser
+
+    args = build_parser().parse_args(["export", "some/dir", *argv, "--format", "geojson"])
+    assert args.origin == origin and args.format == "geojson" and args.result_dir == "some/dir"
+
+
+def test_export_origin_still_needs_a_value(capsys):
+    from planner.cli import build_parser
+
+    for argv in (["--origin", "-q"], ["--origin"], ["--origin", "--format", "geojson"]):
+        with pytest.raises(SystemExit) as info:
+            build_parser().parse_args(["export", "some/dir", *argv])
+        assert info.value.code == 2
+    assert "--origin" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("origin", ["-34.9,138.6", "-22.9,-43.2,12"])
+def test_export_to_a_southern_origin(run_dir, tmp_path, origin):
+    proc = uavplan("export", run_dir, "--origin", origin, "--format", "geojson", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "mission.geojson").read_text())
+    lat, lon, *alt = (float(v) for v in origin.split(","))
+    assert doc["properties"]["origin"] == {"lat_deg": lat, "lon_deg": lon, "alt_m": alt[0] if alt else 0.0}
+    first = doc["features"][0]["geometry"]["coordinates"][0]
+    assert abs(first[1] - lat) < 1.0 and abs(first[0] - lon) < 1.0
+
+
+@pytest.mark.parametrize(
+    "option, match",
+    [(("--altitude", "1e300"), "altitude"), (("--altitude", "-50000"), "altitude"), (("--origin", "47,8,1e300"), "origin altitude")],
+)
+def test_export_refuses_altitudes_outside_a_sane_range(run_dir, tmp_path, option, match):
+    args = ("--origin", "47.3977,8.5456") if option[0] != "--origin" else ()
+    proc = uavplan("export", run_dir, *args, *option, "--out", tmp_path / "x")
+    assert proc.returncode == 2 and match in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
+
+
 @pytest.mark.parametrize("damage", ["truncated npz", "empty json", "other run's arrays"])
 def test_export_of_a_damaged_result_is_one_line_naming_the_file(run_dir, tmp_path, damage):
     broken = tmp_path / "broken"

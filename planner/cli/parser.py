@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import re
+import sys
 
 from ..studies.comparison import DEFAULT_TARGET_AREA
 from .commands import cmd_compare, cmd_demo, cmd_export, cmd_montecarlo, cmd_run, cmd_validate
@@ -68,7 +70,8 @@ examples:
 
 _EXPORT_EPILOG = f"""\
 converts the local east-north paths to WGS 84 with pymap3d, ORIGIN being the geodetic
-position of the local frame's origin (ALT ellipsoidal, m, default 0).
+position of the local frame's origin (ALT ellipsoidal, m, default 0, from -1000 to 10000);
+southern latitudes and western longitudes are negative (--origin -34.9,138.6).
   qgc-wpl: one QGroundControl 'QGC WPL 110' mission per UAV (uav_00.waypoints, ...):
            item 0 = home (the origin), then NAV_WAYPOINT items at --altitude above home.
   geojson: mission.geojson, a FeatureCollection with a LineString per UAV and points for
@@ -77,6 +80,7 @@ position of the local frame's origin (ALT ellipsoidal, m, default 0).
 examples:
   {PROG} export out/fig1a --origin 47.3977,8.5456,408
   {PROG} export out/fig1a --origin 47.3977,8.5456 --format geojson --every 5 --out out/maps
+  {PROG} export out/fig1a --origin -34.9285,138.6007,50
 """
 
 _DEMO_EPILOG = f"""\
@@ -96,6 +100,63 @@ naming the file, the line, the key, what is expected and what was given (exit co
 examples:
   {PROG} validate examples/scenarios/*.toml
 """
+
+
+COORDINATE_OPTIONS = ("--origin",)
+"""Options whose value is a coordinate list that may start with a minus (``--origin -34.9,138.6``)."""
+
+_NEGATIVE_VALUE = re.compile(r"^-(?:\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` that reads ``--origin -34.9,138.6`` as ``--origin=-34.9,138.6``.
+
+    argparse takes a value that starts with ``-`` and is not a plain number for an option
+    and stops with "expected one argument"; southern latitudes and western longitudes all
+    start so. Before parsing, a coordinate option (:data:`COORDINATE_OPTIONS`, or a prefix
+    argparse would accept for it) followed by such a value is joined with it.
+    """
+
+    def parse_known_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(_join_coordinates(args, _coordinate_spellings(self)), namespace)
+
+
+def _coordinate_spellings(parser: argparse.ArgumentParser) -> set[str]:
+    """Every spelling of a coordinate option in ``parser`` and its subcommands, abbreviations included."""
+    spellings: set[str] = set()
+    parsers = [parser]
+    while parsers:
+        current = parsers.pop()
+        options = [o for o in current._option_string_actions if o.startswith("--")]
+        for option in COORDINATE_OPTIONS:
+            if option in options:
+                spellings.add(option)
+                if current.allow_abbrev:
+                    for n in range(3, len(option)):
+                        prefix = option[:n]
+                        if [o for o in options if o.startswith(prefix)] == [option]:
+                            spellings.add(prefix)
+        for action in current._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                parsers.extend(action.choices.values())
+    return spellings
+
+
+def _join_coordinates(args: list[str], spellings: set[str]) -> list[str]:
+    out, i = [], 0
+    while i < len(args):
+        token = args[i]
+        if token in spellings and i + 1 < len(args) and _NEGATIVE_VALUE.match(args[i + 1]):
+            out.append(f"{token}={args[i + 1]}")
+            i += 2
+            continue
+        if token == "--":  # everything after is positional
+            out.extend(args[i:])
+            break
+        out.append(token)
+        i += 1
+    return out
 
 
 def _common(parser: argparse.ArgumentParser, *, quiet: bool = True) -> None:
@@ -129,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     except metadata.PackageNotFoundError:
         version = "unknown"
     formatter = argparse.RawDescriptionHelpFormatter
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG,
         description="Centralized path planning of UAV teams that geolocate radio emitters with AOA, TDOA and "
         "scan-based sensors: closed-loop runs, planner comparisons, Monte Carlo campaigns, mission export.",
@@ -200,11 +261,13 @@ def _add_export(sub, formatter) -> None:
                        description="Export the paths of a saved result as geodetic waypoints.",
                        epilog=_EXPORT_EPILOG, formatter_class=formatter)
     p.add_argument("result_dir", metavar="RESULT_DIR", help="directory written by 'uavplan run' (result.npz, result.json)")
-    p.add_argument("--origin", required=True, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame (deg, deg, m)")
+    p.add_argument("--origin", required=True, metavar="LAT,LON[,ALT]",
+                   help="geodetic origin of the local frame (deg, deg, m); south and west are negative: --origin -34.9,138.6")
     p.add_argument("--format", choices=("qgc-wpl", "geojson"), default="qgc-wpl", help="output format (default: qgc-wpl)")
     p.add_argument("--every", type=_positive_int, default=10, metavar="N",
                    help="keep every N-th step as a waypoint, and the last (default: 10)")
-    p.add_argument("--altitude", type=_finite_float, default=100.0, metavar="M", help="flight altitude above home, m (default: 100)")
+    p.add_argument("--altitude", type=_finite_float, default=100.0, metavar="M",
+                   help="flight altitude above home, m, from -10000 to 30000 (default: 100)")
     p.add_argument("--out", metavar="DIR", help="output directory (default: RESULT_DIR)")
     _common(p)
     p.set_defaults(handler=cmd_export)

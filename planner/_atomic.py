@@ -19,6 +19,7 @@ from typing import Iterator
 
 __all__ = [
     "TEMP_MARK",
+    "check_output_directory",
     "atomic_path",
     "atomic_open",
     "atomic_write_bytes",
@@ -127,3 +128,47 @@ def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
                 entry.unlink()
                 removed.append(entry)
     return removed
+
+
+def check_output_directory(directory: str | os.PathLike, files=()) -> Path:
+    """Check, without creating anything, that ``directory`` can hold the given ``files``.
+
+    The directory may exist or not: what exists of its path must be directories (or links
+    to them), the deepest existing one must be writable, and none of ``files`` (names inside
+    it) may be a directory. Meant to run before the work whose outputs go there.
+
+    Returns
+    -------
+    Path
+        ``directory``.
+
+    Raises
+    ------
+    ValueError
+        Naming the path and what is wrong: a file where a directory goes, a dangling
+        symbolic link, a directory that cannot be written, a directory where a file goes.
+    """
+    directory = Path(directory)
+    existing = directory
+    while not existing.exists():
+        if existing.is_symlink():
+            target = os.readlink(existing)
+            what = "is" if existing == directory else f"lies under {existing}, which is"
+            raise ValueError(f"{directory} {what} a dangling symbolic link (to {target}, which does not exist)")
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        if existing == directory:
+            raise ValueError(f"{directory} exists and is not a directory")
+        raise ValueError(f"{directory} cannot be created: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        if existing == directory:
+            raise ValueError(f"{directory} is not writable (permission denied)")
+        raise ValueError(f"{directory} cannot be created: {existing} is not writable (permission denied)")
+    if existing == directory:
+        for name in files:
+            target = directory / name
+            if target.is_dir():
+                raise ValueError(f"{target} is a directory, where uavplan writes the file {name}")
+    return directory

@@ -288,6 +288,84 @@ def test_export_of_a_damaged_result_is_one_line_naming_the_file(run_dir, tmp_pat
     assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
 
 
+# ---- output locations checked before any work (issue 13, defect 2)
+
+
+def _bad_location(tmp_path: Path, kind: str) -> Path:
+    if kind == "a file":
+        (tmp_path / "afile").write_text("precious\n")
+        return tmp_path / "afile"
+    if kind == "under a file":
+        (tmp_path / "afile").write_text("precious\n")
+        return tmp_path / "afile" / "sub"
+    if kind == "dangling link":
+        (tmp_path / "link").symlink_to(tmp_path / "gone" / "away")
+        return tmp_path / "link"
+    if kind == "read-only":
+        if os.geteuid() == 0:
+            pytest.skip("root writes into read-only directories")
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        return ro / "out"
+    if kind == "a file where a figure goes":
+        (tmp_path / "out" / "trajectories.png").mkdir(parents=True)
+        return tmp_path / "out"
+    raise AssertionError(kind)
+
+
+LONG = ("--steps", 200_000)  # minutes of work: an error after it would time the test out
+
+
+@pytest.mark.parametrize("kind", ["a file", "under a file", "dangling link", "read-only"])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("run", FIG1A, *LONG),
+        ("demo", *LONG),
+        ("compare", FIG1A, *LONG),
+        ("montecarlo", FIG1A, "--runs", 1000, *LONG, "--workers", 1),
+    ],
+    ids=["run", "demo", "compare", "montecarlo"],
+)
+def test_a_bad_output_location_is_refused_before_any_work(tmp_path, kind, command):
+    out = _bad_location(tmp_path, kind)
+    proc = uavplan(*command, "--out", out, "--quiet", timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr and "--out" in lines[0] and str(out) in lines[0], lines
+    if kind in ("a file", "under a file"):
+        assert (tmp_path / "afile").read_text() == "precious\n"
+
+
+@pytest.mark.parametrize("kind", ["a file", "under a file", "dangling link", "a file where a figure goes"])
+def test_export_and_run_check_their_output_files_first(run_dir, tmp_path, kind):
+    out = _bad_location(tmp_path, kind)
+    if kind == "a file where a figure goes":
+        proc = uavplan("run", FIG1A, *LONG, "--out", out, timeout=60)
+        culprit = out / "trajectories.png"
+    else:
+        proc = uavplan("export", run_dir, "--origin", "47,8", "--out", out, timeout=60)
+        culprit = out
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(culprit) in lines[0], lines
+
+
+def test_library_writers_name_a_bad_output_location(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    result = simulate(load_scenario(FIG1A), steps=2)
+    with pytest.raises(ValueError, match=r"afile.*not a directory"):
+        result.save(tmp_path / "afile")
+    with pytest.raises(ValueError, match=r"afile.*not a directory"):
+        montecarlo(load_scenario(FIG1A), runs=1, steps=1, workers=1, out_dir=tmp_path / "afile" / "mc")
+    from planner.results.export import export
+
+    result.save(tmp_path / "ok")
+    with pytest.raises(ValueError, match=r"afile.*not a directory"):
+        export(tmp_path / "ok", (47.0, 8.0), out_dir=tmp_path / "afile")
+
+
 # ---- compare, demo
 
 

@@ -8,7 +8,9 @@ from pathlib import Path
 
 from .common import (
     PROG,
+    RUN_FILES,
     UsageError,
+    _check_out,
     _default_out,
     _fmt,
     _load_scenario,
@@ -27,7 +29,7 @@ from .common import (
 
 def cmd_run(args) -> int:
     scenario = _load_scenario(args.scenario)
-    out = Path(args.out) if args.out else _default_out(args.scenario)
+    out = _check_out(Path(args.out) if args.out else _default_out(args.scenario), RUN_FILES)
     result = _simulate(scenario, args, args.mode, f"{Path(args.scenario).stem} ({args.mode})")
     written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
     _print(args, *_report_result(result, f"{Path(args.scenario).name}, {args.mode}, seed {args.seed}"))
@@ -38,7 +40,7 @@ def cmd_run(args) -> int:
 def cmd_demo(args) -> int:
     path = demo_scenario_path()
     scenario = _load_scenario(str(path))
-    out = Path(args.out)
+    out = _check_out(Path(args.out), RUN_FILES)
     result = _simulate(scenario, args, "myopic", "demo (paper Fig. 1a)")
     written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
     _print(args, *_report_result(result, "paper Fig. 1a (two SC teams), myopic, seed 0"))
@@ -51,7 +53,9 @@ def cmd_compare(args) -> int:
     from ..studies.comparison import compare_results, format_table
 
     scenario = _load_scenario(args.scenario)
-    out = Path(args.out) if args.out else _default_out(args.scenario, "-compare")
+    out = _check_out(Path(args.out) if args.out else _default_out(args.scenario, "-compare"), ("comparison.png",))
+    for mode in ("myopic", "horizon"):
+        _check_out(out / mode, RUN_FILES)
     results = {}
     for mode in ("myopic", "horizon"):
         results[mode] = _simulate(scenario, args, mode, f"{Path(args.scenario).stem} ({mode})")
@@ -74,8 +78,11 @@ def cmd_compare(args) -> int:
 def cmd_montecarlo(args) -> int:
     from ..studies.montecarlo import montecarlo
 
+    from ..studies.montecarlo import CAMPAIGN_FILES, RUNS_DIR
+
     scenario = _load_scenario(args.scenario)
-    out = Path(args.out) if args.out else _default_out(args.scenario, f"-montecarlo-{args.mode}")
+    out = _check_out(Path(args.out) if args.out else _default_out(args.scenario, f"-montecarlo-{args.mode}"), CAMPAIGN_FILES)
+    _check_out(out / RUNS_DIR)
     kwargs = dict(
         runs=args.runs,
         mode=args.mode,
@@ -137,6 +144,7 @@ def cmd_export(args) -> int:
     for name in ("result.npz", "result.json"):
         if not (result_dir / name).is_file():
             raise UsageError(f"{result_dir}: not a result directory (no {name}); write one with 'uavplan run'")
+    _check_out(Path(args.out) if args.out else result_dir, ("mission.geojson",), "--out" if args.out else "RESULT_DIR")
     try:
         written = export(result_dir, origin, fmt=args.format, out_dir=args.out, every=args.every, altitude=args.altitude)
     except (ValueError, TypeError) as exc:

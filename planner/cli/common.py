@@ -88,6 +88,20 @@ def _default_out(scenario_path: str, suffix: str = "") -> Path:
     return Path("out") / (Path(scenario_path).stem + suffix)
 
 
+RUN_FILES = ("result.npz", "result.json", "trajectories.png", "metrics.png", "allocation.png", "trajectories.gif")
+"""What ``uavplan run`` (and ``demo``) may write into its directory."""
+
+
+def _check_out(directory: Path, files=(), option: str = "--out") -> Path:
+    """``directory`` checked before any work: a bad output location is a :class:`UsageError`."""
+    from .._atomic import check_output_directory
+
+    try:
+        return check_output_directory(directory, files)
+    except ValueError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
 @contextlib.contextmanager
 def _progress(total: int, description: str, quiet: bool, unit: str = "step"):
     """A tqdm bar on stderr (off with ``--quiet`` or when stderr is not a terminal); yields a callback."""

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text
+from .._atomic import atomic_write_text, check_output_directory
 from .simulation_result import SimulationResult
 
 __all__ = [
@@ -239,7 +239,7 @@ def export(
             raise ValueError("out_dir is required when exporting a SimulationResult object")
     else:
         result = SimulationResult.load(result_dir)
-    out = Path(out_dir if out_dir is not None else result_dir)
+    out = check_output_directory(Path(out_dir if out_dir is not None else result_dir), ("mission.geojson",))
     source = os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None
     mission = _mission(result, origin, altitude, every, source)  # every coordinate checked before any file
     out.mkdir(parents=True, exist_ok=True)

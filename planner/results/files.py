@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from .._atomic import atomic_write_bytes, atomic_write_text
+from .._atomic import atomic_write_bytes, atomic_write_text, check_output_directory
 from ..scenario import scenario_from_dict, scenario_to_dict
 
 __all__ = [
@@ -450,9 +450,9 @@ def write_result(result, out_dir: str | os.PathLike) -> Path:
     pathlib.Path
         ``out_dir``.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_directory(Path(out_dir), (RESULT_ARRAYS, RESULT_JSON))
     arrays = _arrays_of(result)
+    out.mkdir(parents=True, exist_ok=True)
     document = _document(result)
     # Arrays first: a result.json always describes a complete result.npz next to it.
     atomic_write_bytes(out / RESULT_ARRAYS, _npz_bytes(arrays))

@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text, remove_stale_temporaries
+from .._atomic import atomic_write_text, check_output_directory, remove_stale_temporaries
 from ..closed_loop import MODES, simulate
 from ..results import SimulationResult, load_result_file, save_result_file, to_json_value, versions
 from ..scenario import Scenario, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
@@ -81,6 +81,8 @@ DEFAULT_TARGET_AREA = 10.0
 
 CAMPAIGN_FORMAT = "uavplan-montecarlo"
 RUNS_DIR = "runs"
+CAMPAIGN_FILES = ("campaign.json", "runs.csv", "summary.json", "montecarlo.png")
+"""The files a campaign writes into its directory (besides ``runs/``)."""
 _RUN_FILE = re.compile(r"^run_(\d{5,})\.npz$")
 
 
@@ -335,6 +337,8 @@ def montecarlo(
     ------
     CampaignMismatchError
         ``out_dir`` holds another campaign.
+    ValueError
+        ``out_dir`` (or its ``runs/``) cannot be a writable directory: checked before any run.
     """
     t_start = time.perf_counter()
     scenario, runs, steps, horizon = _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, target_area)
@@ -345,6 +349,9 @@ def montecarlo(
     identity = _campaign_identity(scenario_toml, mode, steps, seq, horizon, gradient)
     campaign_id = _identity_id(identity)
     out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        check_output_directory(out, CAMPAIGN_FILES)  # before any run: a bad directory costs nothing
+        check_output_directory(out / RUNS_DIR)
 
     results: dict[int, SimulationResult] = {}
     if out is not None:

@@ -4,16 +4,20 @@ Each writer puts the data into a temporary file in the destination's own directo
 final rename never crosses a file system), flushes and ``fsync``s it, then moves it over the
 destination with :func:`os.replace` (atomic on POSIX and Windows) and ``fsync``s the
 directory. A reader, or a campaign killed midway, therefore sees either the old file or the
-complete new one, never a torn write. Temporary files are named ``.NAME.XXXX.tmp.SUFFIX``
-(hidden, with the real suffix last so tools that infer a format from it still work) and are
-removed if the write fails.
+complete new one, never a torn write. Temporary files are named ``.NAME.PID-XXXXXXXX.tmp.SUFFIX``
+(hidden, with the writer's process id, and with the real suffix last so tools that infer a
+format from it still work) and are removed if the write fails. A writer killed outright
+cannot remove its temporary; :func:`remove_stale_temporaries`, which every uavplan writer
+calls on the directory it writes into, deletes those whose process is gone.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import secrets
+import time
 from pathlib import Path
 from typing import Iterator
 
@@ -25,14 +29,32 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "remove_stale_temporaries",
+    "clean_directory",
 ]
 
 TEMP_MARK = ".tmp"
-"""Marker in the names of temporary files (``.result.npz.1a2b3c4d.tmp.npz``)."""
+"""Marker in the names of temporary files (``.result.npz.4242-1a2b3c4d.tmp.npz``)."""
+
+_TEMPORARY = re.compile(r"^\..+\.(?:(?P<pid>\d+)-)?[0-9a-f]{8}\.tmp(?:\.[^.]*)?$")
+# Without a pid: the names of earlier versions (``.result.npz.1a2b3c4d.tmp.npz``, also nested).
+STALE_AFTER = 24 * 3600.0
+"""s: a temporary this old is stale even if a process of its writer's id runs (ids are reused)."""
 
 
 def _temporary_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{secrets.token_hex(4)}{TEMP_MARK}{path.suffix}")
+    return path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}{TEMP_MARK}{path.suffix}")
+
+
+def _running(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # someone else's process: alive
+    return True
 
 
 def _fsync_directory(directory: Path) -> None:
@@ -112,19 +134,40 @@ def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8
         fh.write(text)
 
 
-def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
-    """Delete temporary files an interrupted writer left in ``directory``; return them.
+def clean_directory(directory: str | os.PathLike) -> list[Path]:
+    """:func:`remove_stale_temporaries`, logging what it removed (every writer calls it first)."""
+    removed = remove_stale_temporaries(directory)
+    if removed:
+        import logging
 
-    Only names made by this module (hidden, with :data:`TEMP_MARK`) are touched.
+        logging.getLogger("planner").info(
+            "removed %d temporary file(s) that killed writers left in %s: %s",
+            len(removed), directory, ", ".join(p.name for p in removed),
+        )
+    return removed
+
+
+def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files killed writers left in ``directory``; return them.
+
+    Only names this module makes are touched. A temporary is stale when the process that
+    made it (the id in its name) no longer runs, when it is older than :data:`STALE_AFTER`,
+    or when it carries no process id (an earlier version's name). A live writer's
+    temporary, this process's own included, is left alone.
     """
     directory = Path(directory)
     removed = []
     if not directory.is_dir():
         return removed
-    for entry in directory.iterdir():
-        name = entry.name
-        if name.startswith(".") and TEMP_MARK in name and entry.is_file():
-            with contextlib.suppress(OSError):
+    now = time.time()
+    for entry in sorted(directory.iterdir()):
+        match = _TEMPORARY.match(entry.name)
+        if match is None or not entry.is_file() or entry.is_symlink():
+            continue
+        pid = match.group("pid")
+        with contextlib.suppress(OSError):
+            old = now - entry.stat().st_mtime > STALE_AFTER
+            if pid is None or old or not _running(int(pid)):
                 entry.unlink()
                 removed.append(entry)
     return removed

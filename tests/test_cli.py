@@ -366,6 +366,33 @@ def test_library_writers_name_a_bad_output_location(tmp_path):
         export(tmp_path / "ok", (47.0, 8.0), out_dir=tmp_path / "afile")
 
 
+# ---- temporaries of killed runs (issue 13, defect 9)
+
+
+def test_a_later_run_removes_the_temporaries_a_killed_run_left(tmp_path, monkeypatch):
+    import planner._atomic as atomic
+    from planner.cli import main
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    stale = [
+        f".trajectories.png.{int(dead.stdout)}-1a2b3c4d.tmp.png",
+        "..trajectories.png.1a2b3c4d.tmp.png.5e6f7a8b.tmp.png",  # what an older version could leave
+        f".trajectories.gif.{int(dead.stdout)}-99999999.tmp.gif",
+    ]
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in stale:
+        (out / name).write_bytes(b"half a file")
+    (out / ".keep").write_text("not ours")
+    asked = []
+    make = atomic._temporary_name
+    monkeypatch.setattr(atomic, "_temporary_name", lambda path: (asked.append(Path(path)), make(path))[1])
+    assert main(["run", str(FIG2), "--steps", "3", "--out", str(out), "--animate", "--frames", "2", "--quiet"]) == 0
+    hidden = sorted(p.name for p in out.iterdir() if p.name.startswith("."))
+    assert hidden == [".keep"], hidden
+    assert asked and not [p for p in asked if atomic._TEMPORARY.match(p.name)], asked  # never a temporary of a temporary
+
+
 # ---- compare, demo
 
 

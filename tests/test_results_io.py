@@ -8,6 +8,9 @@ import math
 import os
 import re
 import struct
+import subprocess
+import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -324,3 +327,43 @@ def test_atomic_path_keeps_the_suffix_and_cleans_up(tmp_path):
     stale.write_bytes(b"x")
     assert remove_stale_temporaries(tmp_path) == [stale]
     assert sorted(os.listdir(tmp_path)) == ["figure.png"]
+
+
+def _dead_pid() -> int:
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    return int(proc.stdout)
+
+
+def test_temporaries_name_their_writer_and_a_later_run_removes_only_stale_ones(tmp_path):
+    with atomic_path(tmp_path / "trajectories.png") as tmp:
+        assert re.fullmatch(rf"\.trajectories\.png\.{os.getpid()}-[0-9a-f]{{8}}\.tmp\.png", tmp.name), tmp.name
+        tmp.write_bytes(b"png")
+    dead, alive = _dead_pid(), os.getppid()
+    stale = [
+        f".trajectories.png.{dead}-0a1b2c3d.tmp.png",  # a writer that was killed
+        ".result.npz.1a2b3c4d.tmp.npz",  # an older version's name (no writer recorded)
+        "..trajectories.png.1a2b3c4d.tmp.png.5e6f7a8b.tmp.png",  # an older version's nested name (issue 13)
+        f".trajectories.gif.{dead}-00000000.tmp.gif",
+    ]
+    kept = [
+        f".metrics.png.{alive}-0a1b2c3d.tmp.png",  # being written by a live process right now
+        f".metrics.png.{os.getpid()}-0a1b2c3d.tmp.png",  # by this one
+        ".hidden.tmp.txt", ".notes.tmp", "plain.tmp.png", ".config",  # not uavplan's
+    ]
+    for name in stale + kept:
+        (tmp_path / name).write_bytes(b"x")
+    assert sorted(p.name for p in remove_stale_temporaries(tmp_path)) == sorted(stale)
+    assert sorted(os.listdir(tmp_path)) == sorted(kept + ["trajectories.png"])
+    # Saving a result into the directory does the same.
+    for name in stale:
+        (tmp_path / name).write_bytes(b"x")
+    simulate(load_scenario(FIG2), steps=1).save(tmp_path)
+    assert sorted(os.listdir(tmp_path)) == sorted(kept + ["trajectories.png", "result.npz", "result.json"])
+
+
+def test_an_old_live_writer_is_not_trusted_forever(tmp_path):
+    name = tmp_path / f".result.npz.{os.getppid()}-0a1b2c3d.tmp.npz"  # a live pid, maybe recycled
+    name.write_bytes(b"x")
+    day = 24 * 3600
+    os.utime(name, (time.time() - 2 * day, time.time() - 2 * day))
+    assert remove_stale_temporaries(tmp_path) == [name]

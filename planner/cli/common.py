@@ -168,7 +168,6 @@ def _save(drawn, path: Path) -> Path:
 
 def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list[Path]:
     from .. import plotting
-    from .._atomic import atomic_path
 
     result.save(out)
     written = [out / "result.npz", out / "result.json"]
@@ -177,10 +176,9 @@ def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list
     if result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams):
         written.append(_save(plotting.plot_allocation(result), out / "allocation.png"))
     if animate:
-        gif = out / "trajectories.gif"
-        with atomic_path(gif) as tmp:
-            plotting.animate_trajectories(result, tmp, frames=frames)
-        written.append(gif)
+        # animate_trajectories writes atomically itself: a temporary of a temporary would be
+        # named ..trajectories.gif.X.tmp.gif.Y.tmp.gif and outlive a killed run.
+        written.append(plotting.animate_trajectories(result, out / "trajectories.gif", frames=frames))
     return written
 
 

@@ -12,7 +12,7 @@ from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Ellipse, Patch
 
-from .._atomic import atomic_path
+from .._atomic import atomic_path, clean_directory
 from .geometry import auto_ellipse_scale, cumulative_fim, error_ellipse
 from .style import (
     EMITTER_STYLE,
@@ -325,6 +325,7 @@ def animate_trajectories(
     fig = plt.figure(figsize=(7.6, 6.0))
     ax = fig.add_axes((0.09, 0.09, 0.6, 0.83))  # the legend goes right of the axes
     path.parent.mkdir(parents=True, exist_ok=True)
+    clean_directory(path.parent)
     try:
         with atomic_path(path) as tmp:
             writer = PillowWriter(fps=fps)

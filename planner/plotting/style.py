@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from .._atomic import atomic_path
+from .._atomic import atomic_path, clean_directory
 
 SENSOR_STYLE: dict[str, dict[str, str]] = {
     "AOA": {"color": "#d62728", "marker": "^", "label": "AOA"},
@@ -166,6 +166,7 @@ def save_figure(fig, path, *, dpi: int = 150, close: bool = True, **savefig_kwar
         raise ValueError(f"path must have a suffix naming the format (e.g. .png), got {str(path)!r}")
     savefig_kwargs.setdefault("bbox_inches", "tight")
     path.parent.mkdir(parents=True, exist_ok=True)
+    clean_directory(path.parent)
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, format=fmt, dpi=dpi, **savefig_kwargs)

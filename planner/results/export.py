@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text, check_output_directory
+from .._atomic import atomic_write_text, check_output_directory, clean_directory
 from .simulation_result import SimulationResult
 
 __all__ = [
@@ -243,6 +243,7 @@ def export(
     source = os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None
     mission = _mission(result, origin, altitude, every, source)  # every coordinate checked before any file
     out.mkdir(parents=True, exist_ok=True)
+    clean_directory(out)
     return _WRITERS[fmt](mission, out)
 
 

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from .._atomic import atomic_write_bytes, atomic_write_text, check_output_directory
+from .._atomic import atomic_write_bytes, atomic_write_text, check_output_directory, clean_directory
 from ..scenario import scenario_from_dict, scenario_to_dict
 
 __all__ = [
@@ -453,6 +453,7 @@ def write_result(result, out_dir: str | os.PathLike) -> Path:
     out = check_output_directory(Path(out_dir), (RESULT_ARRAYS, RESULT_JSON))
     arrays = _arrays_of(result)
     out.mkdir(parents=True, exist_ok=True)
+    clean_directory(out)
     document = _document(result)
     # Arrays first: a result.json always describes a complete result.npz next to it.
     atomic_write_bytes(out / RESULT_ARRAYS, _npz_bytes(arrays))

@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text, check_output_directory, remove_stale_temporaries
+from .._atomic import atomic_write_text, check_output_directory, clean_directory
 from ..closed_loop import MODES, simulate
 from ..results import SimulationResult, load_result_file, save_result_file, to_json_value, versions
 from ..scenario import Scenario, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
@@ -248,9 +248,8 @@ def _run_path(out: Path, run: int) -> Path:
 
 def _load_finished(out: Path, runs: int, campaign_id: str, scenario: Scenario) -> dict[int, SimulationResult]:
     """Runs already on disk from this campaign (unreadable or foreign files are recomputed)."""
-    removed = remove_stale_temporaries(out / RUNS_DIR)
-    if removed:
-        log.info("removed %d temporary file(s) an interrupted campaign left in %s", len(removed), out / RUNS_DIR)
+    clean_directory(out)
+    clean_directory(out / RUNS_DIR)
     done: dict[int, SimulationResult] = {}
     for entry in sorted((out / RUNS_DIR).iterdir()):
         match = _RUN_FILE.match(entry.name)

@@ -393,6 +393,34 @@ def test_a_later_run_removes_the_temporaries_a_killed_run_left(tmp_path, monkeyp
     assert asked and not [p for p in asked if atomic._TEMPORARY.match(p.name)], asked  # never a temporary of a temporary
 
 
+# ---- a run directory describes one run (issue 13, defect 10)
+
+
+def test_a_rerun_removes_what_an_earlier_run_left_and_says_which(run_dir, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(run_dir, out)  # fig2 (dynamic teams), 30 steps, animated
+    for fmt in ("qgc-wpl", "geojson"):
+        assert uavplan("export", out, "--origin", "47,8", "--format", fmt).returncode == 0
+    (out / "notes.txt").write_text("mine")
+    earlier = {p.name for p in out.iterdir()}
+    assert {"trajectories.gif", "allocation.png", "mission.geojson", "uav_00.waypoints"} <= earlier
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("speed = -1\n")
+    assert uavplan("run", bad, "--out", out).returncode == 2
+    assert {p.name for p in out.iterdir()} == earlier  # a run that does not happen removes nothing
+
+    proc = uavplan("run", FIG1A, "--steps", 4, "--out", out, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    now = {p.name for p in out.iterdir()}
+    assert now == {"result.npz", "result.json", "trajectories.png", "metrics.png", "notes.txt"}, now
+    removed = sorted(earlier - now)
+    assert "trajectories.gif" in removed and "uav_05.waypoints" in removed
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and all(name in lines[0] for name in removed) and str(out) in lines[0], lines
+    assert SimulationResult.load(out).steps == 4
+
+
 # ---- compare, demo
 
 

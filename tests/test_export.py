@@ -217,3 +217,15 @@ def test_a_path_that_crosses_twice_has_three_parts_and_one_that_does_not_stays_a
         assert [np.sign(part[1][0]) for part in parts] == [1, -1, 1]
     (path,) = export(_crossing(result, east=2000.0, north=100.0), (10.0, 170.0, 0.0), fmt="geojson", out_dir=tmp_path, every=1)
     assert {f["geometry"]["type"] for f in _lines(path)} == {"LineString"}
+
+
+def test_a_smaller_mission_removes_the_waypoint_files_of_a_larger_one(saved, tmp_path, caplog):
+    result, out = saved
+    big = export(out, ORIGIN, out_dir=tmp_path)
+    assert len(big) == 6
+    scenario = result.scenario
+    small = simulate(scenario.replace(teams=scenario.teams[:1]), steps=5)
+    with caplog.at_level("WARNING"):
+        files = export(small, ORIGIN, out_dir=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in files) and len(files) == 3
+    assert any("uav_05.waypoints" in record.getMessage() and "removed" in record.getMessage() for record in caplog.records)

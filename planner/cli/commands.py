@@ -17,6 +17,7 @@ from .common import (
     _one_line,
     _print,
     _progress,
+    _remove_earlier_outputs,
     _report_result,
     _save,
     _simulate,
@@ -59,6 +60,7 @@ def cmd_compare(args) -> int:
     results = {}
     for mode in ("myopic", "horizon"):
         results[mode] = _simulate(scenario, args, mode, f"{Path(args.scenario).stem} ({mode})")
+        _remove_earlier_outputs(out / mode, {"result.npz", "result.json"})
         results[mode].save(out / mode)
     from .. import plotting
 

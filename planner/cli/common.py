@@ -166,14 +166,41 @@ def _save(drawn, path: Path) -> Path:
     return save_figure(_figure_of(drawn), path)
 
 
+def _remove_earlier_outputs(out: Path, writes) -> list[Path]:
+    """Delete what an earlier run left in ``out`` that this one will not replace, and say which.
+
+    A run directory describes one run: the figures this run does not draw (a GIF without
+    ``--animate``, the allocation of a scenario without dynamic teams) and every export of
+    the earlier result would otherwise sit beside the new result as if they were its own.
+    Other files are left alone.
+    """
+    from ..results.export import EXPORT_FILES
+
+    if not out.is_dir():
+        return []
+    stale = [out / name for name in RUN_FILES if name not in writes and (out / name).is_file()]
+    for pattern in EXPORT_FILES.values():
+        stale += [p for p in sorted(out.glob(pattern)) if p.is_file()]
+    for path in stale:
+        path.unlink()
+    if stale:
+        log.warning("removed from %s what an earlier run left there: %s", out, ", ".join(p.name for p in stale))
+    return stale
+
+
 def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list[Path]:
     from .. import plotting
 
+    dynamic = result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams)
+    writes = {"result.npz", "result.json", "trajectories.png", "metrics.png"}
+    writes |= {"allocation.png"} if dynamic else set()
+    writes |= {"trajectories.gif"} if animate else set()
+    _remove_earlier_outputs(out, writes)
     result.save(out)
     written = [out / "result.npz", out / "result.json"]
     written.append(_save(plotting.plot_trajectories(result), out / "trajectories.png"))
     written.append(_save(plotting.plot_metrics(result), out / "metrics.png"))
-    if result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams):
+    if dynamic:
         written.append(_save(plotting.plot_allocation(result), out / "allocation.png"))
     if animate:
         # animate_trajectories writes atomically itself: a temporary of a temporary would be

@@ -35,13 +35,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import logging
+
 import numpy as np
 
 from .._atomic import atomic_write_text, check_output_directory, clean_directory
 from .simulation_result import SimulationResult
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "FORMATS",
+    "EXPORT_FILES",
     "DEFAULT_EVERY",
     "DEFAULT_ALTITUDE",
     "ALTITUDE_RANGE",
@@ -58,6 +63,9 @@ DEFAULT_EVERY = 10
 """Keep every 10th step (300 m apart at 30 m/s and 1 s steps), plus the last one."""
 DEFAULT_ALTITUDE = 100.0
 """m above the home position (the origin)."""
+
+EXPORT_FILES = {"qgc-wpl": "uav_*.waypoints", "geojson": "mission.geojson"}
+"""The files each format writes (glob patterns): what a new export, or a new run, replaces."""
 
 ORIGIN_ALTITUDE_RANGE = (-1_000.0, 10_000.0)
 """m, ellipsoidal height of the origin (home): from below the Dead Sea to above Everest."""
@@ -244,7 +252,15 @@ def export(
     mission = _mission(result, origin, altitude, every, source)  # every coordinate checked before any file
     out.mkdir(parents=True, exist_ok=True)
     clean_directory(out)
-    return _WRITERS[fmt](mission, out)
+    written = _WRITERS[fmt](mission, out)
+    # The same format's files of an earlier, larger mission would sit beside these as if current.
+    stale = sorted(p for p in out.glob(EXPORT_FILES[fmt]) if p.is_file() and p not in written)
+    for path in stale:
+        path.unlink()
+    if stale:
+        log.warning("removed %s's %s of an earlier export from %s: %s", fmt, "file" if len(stale) == 1 else "files",
+                    out, ", ".join(p.name for p in stale))
+    return written
 
 
 # --------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -511,3 +512,57 @@ def test_montecarlo_killed_midway_resumes_every_run_once(tmp_path):
     # A different campaign into the same directory is refused.
     refused = uavplan("montecarlo", FIG1A, "--runs", 10, "--steps", 151, "--seed", 11, "--workers", 1, "--out", out)
     assert refused.returncode == 2 and "steps" in refused.stderr and "Traceback" not in refused.stderr
+
+
+# ---- workers end with their parent (issue 13, defect 8)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has ended; only its parent (gone) could reap it
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process tree from /proc")
+@pytest.mark.parametrize("mode", ["myopic", "horizon"])
+def test_montecarlo_workers_end_when_their_parent_is_killed(tmp_path, mode):
+    command = [sys.executable, "-m", "planner", "montecarlo", str(FIG1A), "--runs", "8", "--steps", "3000", "--mode", mode,
+               "--workers", "2", "--out", str(tmp_path / "mc"), "--quiet"]
+    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        family: set[int] = set()
+        while True:  # the two workers and the resource tracker, busy
+            family |= set(_children(proc.pid))
+            workers = [p for p in family if "spawn_main" in Path(f"/proc/{p}/cmdline").read_text(errors="replace")] if family else []
+            if len(workers) >= 2 and all(_alive(p) for p in workers):
+                break
+            assert proc.poll() is None and time.monotonic() < deadline, "the campaign did not start its workers"
+            time.sleep(0.05)
+        time.sleep(3.0 if mode == "myopic" else 6.0)  # inside their runs (horizon: inside IPOPT)
+        family |= {g for p in family for g in _children(p)}
+        os.kill(proc.pid, signal.SIGKILL)  # the parent alone
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while [p for p in family if _alive(p)] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        survivors = [p for p in family if _alive(p)]
+        assert not survivors, f"still running 10 s after their parent was killed: {survivors}"
+    finally:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the group this test started, if anything is left

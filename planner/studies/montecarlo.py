@@ -48,6 +48,7 @@ import math
 import multiprocessing
 import os
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -270,6 +271,43 @@ def _load_finished(out: Path, runs: int, campaign_id: str, scenario: Scenario) -
 
 
 
+PARENT_POLL = 0.5
+"""s: how often a pool worker checks that the process that started it is still there."""
+
+
+def _end_with_parent(parent: int) -> None:
+    """Pool initializer: the worker ends when ``parent`` (the campaign) dies, even by SIGKILL.
+
+    A parent killed outright never tells its pool: its workers would finish their runs and
+    wait for more forever, each holding its planners (tens of MB), and the resource tracker
+    with them. On Linux the kernel kills the worker with its parent (``PR_SET_PDEATHSIG``);
+    everywhere a daemon thread polls the parent's process id, which changes when the parent
+    is gone, and ends the worker at once.
+    """
+    if parent <= 1:
+        return
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            PR_SET_PDEATHSIG = 1
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread below does it
+            pass
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(70)  # the parent is gone: nothing to return the runs to
+            time.sleep(PARENT_POLL)
+
+    if os.getppid() != parent:  # died before the kernel was told
+        os._exit(70)
+    threading.Thread(target=watch, name="uavplan-parent-watch", daemon=True).start()
+
+
 def _default_workers() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
@@ -420,7 +458,9 @@ def _dispatch(tasks: list, finished: Callable, executor, workers) -> str:
         return "serial"
     n_workers = min(n_workers, len(tasks))
     context = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=context) as pool:
+    with cf.ProcessPoolExecutor(
+        max_workers=n_workers, mp_context=context, initializer=_end_with_parent, initargs=(os.getpid(),)
+    ) as pool:
         _execute(pool, tasks, finished)
     return f"ProcessPoolExecutor({n_workers})"
 

@@ -43,7 +43,10 @@ from planner import (  # noqa: E402
     simulate,
 )
 from planner import plotting  # noqa: E402
+from planner.export import export  # noqa: E402
+from planner.montecarlo import montecarlo  # noqa: E402
 from planner.myopic import MyopicPlan  # noqa: E402
+from planner.studies.comparison import compare_results  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"
@@ -147,6 +150,46 @@ BAD_INPUT = [
 def test_bad_input_is_refused_naming_the_argument(what, call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def _tiny_result():
+    return simulate(scenario(), steps=2)
+
+
+def _tiny_summary():
+    return montecarlo(scenario(), runs=1, steps=1, workers=1)
+
+
+# Objects of the wrong type where the API expects an executor, a callback, an Axes, a result or
+# a path: a TypeError naming the argument, never an AttributeError from deep inside (issue 13, defect 12).
+WRONG_OBJECTS = [
+    ("executor", lambda: montecarlo(scenario(), runs=2, steps=1, executor="x"), r"executor must be a concurrent\.futures\.Executor.*got str"),
+    ("executor", lambda: montecarlo(scenario(), runs=2, steps=1, executor=4), r"executor must be .*got int"),
+    ("progress", lambda: montecarlo(scenario(), runs=1, steps=1, workers=1, progress="bar"), r"progress must be callable.*got str"),
+    ("ax", lambda: plotting.plot_trajectories(_tiny_result(), ax="x"), r"ax must be a matplotlib Axes.*got str"),
+    ("ax", lambda: plotting.plot_allocation(_tiny_result(), ax=3), r"ax must be a matplotlib Axes.*got int"),
+    ("axes", lambda: plotting.plot_metrics(_tiny_result(), axes=["a", "b", "c"]), r"axes\[0\] must be a matplotlib Axes.*got str"),
+    ("axes", lambda: plotting.plot_montecarlo(_tiny_summary(), axes=["a", "b", "c"]), r"axes\[0\] must be a matplotlib Axes"),
+    ("result", lambda: plotting.plot_trajectories("x"), r"result must be a planner\.SimulationResult.*got str"),
+    ("result", lambda: plotting.plot_metrics(5), r"result must be a planner\.SimulationResult.*got int"),
+    ("result", lambda: plotting.animate_trajectories({"positions": []}, "a.gif"), r"result must be a planner\.SimulationResult.*got dict"),
+    ("result", lambda: plotting.cumulative_fim("x", 0), r"result must be a planner\.SimulationResult"),
+    ("result", lambda: plotting.closest_approach(None), r"result must be a planner\.SimulationResult.*got NoneType"),
+    ("results", lambda: plotting.plot_comparison({"myopic": "x"}), r"results\['myopic'\] must be a planner\.SimulationResult.*got str"),
+    ("summary", lambda: plotting.plot_montecarlo("x"), r"summary must be a MonteCarloSummary.*got str"),
+    ("results", lambda: compare_results({"a": 3}), r"results\['a'\] must be a planner\.SimulationResult.*got int"),
+    ("results", lambda: compare_results(["a"]), r"results must be a dict of mode -> SimulationResult.*got list"),
+    ("result_dir", lambda: export(5, (47.0, 8.0)), r"result_dir must be a directory .*or a SimulationResult, got int"),
+    ("out_dir", lambda: _tiny_result().save(5), r"out_dir must be a directory path.*got int"),
+]
+
+
+@pytest.mark.parametrize("argument, call, match", WRONG_OBJECTS, ids=[f"{a}-{i}" for i, (a, *_rest) in enumerate(WRONG_OBJECTS)])
+def test_wrong_objects_are_a_type_error_naming_the_argument(argument, call, match, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(TypeError, match=match):
+        call()
+    plt.close("all")
 
 
 MINIMAL = """\

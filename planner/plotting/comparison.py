@@ -10,7 +10,7 @@ from matplotlib.figure import Figure
 
 from .geometry import auto_ellipse_scale, cumulative_fim, error_ellipse
 from .maps import plot_trajectories
-from .style import MODE_LINESTYLES, _dt, _indices, _positive, _scenario_of, _team_indices, _team_label, team_color
+from .style import MODE_LINESTYLES, _check_result, _dt, _indices, _positive, _scenario_of, _team_indices, _team_label, team_color
 
 
 def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None, steps=None) -> Figure:
@@ -34,6 +34,8 @@ def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None,
     """
     if not isinstance(results, Mapping) or not results:
         raise ValueError("results must be a non-empty dict of name -> SimulationResult")
+    for key, value in results.items():
+        _check_result(value, f"results[{key!r}]")
     names = list(results)
     n = len(names)
     fig = plt.figure(figsize=(4.6 * n + 2.4, 9.0), layout="constrained")

@@ -8,7 +8,7 @@ import numpy as np
 
 from models import build_fim
 
-from .style import _index, _scenario_of, _team_indices
+from .style import _check_result, _index, _scenario_of, _team_indices
 
 
 def cumulative_fim(result, team: int, k: int = -1, *, scenario=None) -> np.ndarray:
@@ -30,7 +30,7 @@ def cumulative_fim(result, team: int, k: int = -1, *, scenario=None) -> np.ndarr
         ``sum_{j <= k} Phi_H(positions[j], sensors[j])`` (paper eq. 9 summed over steps);
         ``pi / sqrt(det)`` of it is ``result.area_1sigma[k, team]``.
     """
-    scenario = _scenario_of(result, scenario)
+    scenario = _scenario_of(_check_result(result), scenario)
     (team,) = _team_indices(result, [team])
     k = _index(result, k)
     uavs = np.flatnonzero(result.team_of_uav == team)
@@ -127,7 +127,7 @@ def angular_separations(result, team: int, k: int = -1) -> np.ndarray:
     -------
     (K,) ndarray, deg, ascending
     """
-    (team,) = _team_indices(result, [team])
+    (team,) = _team_indices(_check_result(result), [team])
     k = _index(result, k)
     uavs = np.flatnonzero(result.team_of_uav == team)
     d = result.positions[k, uavs] - result.emitters[team]
@@ -153,7 +153,7 @@ def closest_approach(result, teams: tuple[int, int] | None = None) -> dict:
         ``k`` (time index), ``uavs`` (the two UAV indices), ``distance`` (m),
         ``midpoint`` ((2,) m). ``distance`` is ``inf`` when there is only one team.
     """
-    team_of = result.team_of_uav
+    team_of = _check_result(result).team_of_uav
     if teams is not None:
         a, b = _team_indices(result, list(teams))
         if a == b:

@@ -23,6 +23,8 @@ from .style import (
     THREAT_EDGE,
     THREAT_FACE,
     THREAT_MARKER,
+    _check_axes,
+    _check_result,
     _indices,
     _map_axes,
     _scenario_of,
@@ -241,10 +243,10 @@ def plot_trajectories(
     reported last; true emitters are black stars; threats are grey discs of radius ``kappa``
     (eq. 19) with a diamond at the centre. Legend entries of things outside ``zoom`` are left out.
     """
-    scenario = _scenario_of(result, scenario)
+    scenario = _scenario_of(_check_result(result), scenario)
     idx = _indices(result, steps)
     team_ids = _team_indices(result, teams)
-    m = _Map(_map_axes(ax), _check_zoom(zoom))
+    m = _Map(_map_axes(_check_axes(ax)), _check_zoom(zoom))
     dt = float(scenario.dt)
     threats_seen = _draw_threats(m, scenario)
     _draw_paths(m, result, scenario, idx, team_ids, show_bearings, dt)
@@ -308,7 +310,7 @@ def animate_trajectories(
     """
     from matplotlib.animation import PillowWriter
 
-    scenario = _scenario_of(result, scenario)
+    scenario = _scenario_of(_check_result(result), scenario)
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if isinstance(fps, bool) or not isinstance(fps, (int, np.integer, float)) or not fps > 0:

@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 
-from .style import _positive, team_color
+from .style import _check_axes, _positive, team_color
 
 
 def plot_montecarlo(summary, axes=None):
@@ -22,9 +22,17 @@ def plot_montecarlo(summary, axes=None):
     ndarray of Axes
         ``[error axes, area axes]``.
     """
+    missing = [name for name in ("time", "rmse", "area_1sigma", "rmse_ensemble", "n_teams", "n_runs", "mode", "team_names") if not hasattr(summary, name)]
+    if missing:
+        raise TypeError(
+            f"summary must be a MonteCarloSummary (from planner.montecarlo), got {type(summary).__name__} "
+            f"without {', '.join(missing[:3])}"
+        )
     if axes is None:
         fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
-    axes = np.asarray(axes).ravel()
+    axes = np.asarray(axes, dtype=object).ravel()
+    for i, a in enumerate(axes):
+        _check_axes(a, f"axes[{i}]")
     t = summary.time
     for ax, stats, label, unit in (
         (axes[0], summary.rmse, "estimation error", "m"),

@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Patch
 
-from .style import SENSOR_STYLE, _dt, _positive, _team_indices, _team_label, _time_label, team_color
+from .style import SENSOR_STYLE, _check_axes, _check_result, _dt, _positive, _team_indices, _team_label, _time_label, team_color
 
 
 def _switch_times(result, team: int) -> np.ndarray:
@@ -62,6 +62,7 @@ def plot_metrics(
     emitter (NOTES.md); the squared error ``||s_hat - s||^2`` is of one run, so the bound
     ``tr CRLB`` (dashed in its panel) holds for its mean, not for every sample.
     """
+    _check_result(result)
     if isinstance(metrics, str) or not metrics or any(m not in METRICS for m in metrics):
         raise ValueError(f"metrics must be a non-empty sequence of {tuple(METRICS)}, got {metrics!r}")
     if axes is None:
@@ -69,6 +70,10 @@ def plot_metrics(
     axes = np.asarray(axes, dtype=object).ravel()
     if axes.size != len(metrics):
         raise ValueError(f"axes must hold {len(metrics)} Axes, one per metric {tuple(metrics)}, got {axes.size}")
+    for i, a in enumerate(axes):
+        if a is None:
+            raise TypeError(f"axes[{i}] must be a matplotlib Axes, got None")
+        _check_axes(a, f"axes[{i}]")
     team_ids = _team_indices(result, teams)
     scenario = result.scenario
     t = np.arange(result.positions.shape[0]) * _dt(result)
@@ -112,7 +117,8 @@ def plot_allocation(result, ax: Axes | None = None, *, teams=None) -> Axes:
     -----
     Dynamic teams choose their combination at every step by paper eq. (21) (Table I).
     """
-    scenario = result.scenario
+    scenario = _check_result(result).scenario
+    _check_axes(ax)
     if teams is None and scenario is not None:
         dynamic = [i for i, team in enumerate(scenario.teams) if getattr(team, "is_dynamic", False)]
         teams = dynamic or None

@@ -44,6 +44,22 @@ def team_color(team: int) -> str:
 # helpers
 
 
+def _check_result(result, name: str = "result"):
+    """``result`` if it is a SimulationResult, else a TypeError naming the argument."""
+    from ..results import SimulationResult
+
+    if not isinstance(result, SimulationResult):
+        raise TypeError(f"{name} must be a planner.SimulationResult (from simulate or SimulationResult.load), got {type(result).__name__}")
+    return result
+
+
+def _check_axes(ax, name: str = "ax"):
+    """``ax`` if it is None or a matplotlib Axes, else a TypeError naming the argument."""
+    if ax is not None and not isinstance(ax, Axes):
+        raise TypeError(f"{name} must be a matplotlib Axes or None, got {type(ax).__name__} {ax!r:.40}")
+    return ax
+
+
 def _scenario_of(result, scenario):
     scenario = result.scenario if scenario is None else scenario
     if scenario is None:

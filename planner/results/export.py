@@ -241,12 +241,19 @@ def export(
         raise ValueError(f"fmt must be one of {FORMATS}, got {fmt!r}")
     origin = parse_origin(origin) if isinstance(origin, str) else _check_origin(origin)
     altitude = _check_altitude(altitude)
+    if out_dir is not None and not isinstance(out_dir, (str, os.PathLike)):
+        raise TypeError(f"out_dir must be a directory path (str or path-like) or None, got {type(out_dir).__name__}")
     if isinstance(result_dir, SimulationResult):
         result = result_dir
         if out_dir is None:
             raise ValueError("out_dir is required when exporting a SimulationResult object")
-    else:
+    elif isinstance(result_dir, (str, os.PathLike)):
         result = SimulationResult.load(result_dir)
+    else:
+        raise TypeError(
+            f"result_dir must be a directory written by SimulationResult.save (str or path-like) or a SimulationResult, "
+            f"got {type(result_dir).__name__}"
+        )
     out = check_output_directory(Path(out_dir if out_dir is not None else result_dir), ("mission.geojson",))
     source = os.fspath(result_dir) if not isinstance(result_dir, SimulationResult) else None
     mission = _mission(result, origin, altitude, every, source)  # every coordinate checked before any file

@@ -450,6 +450,8 @@ def write_result(result, out_dir: str | os.PathLike) -> Path:
     pathlib.Path
         ``out_dir``.
     """
+    if not isinstance(out_dir, (str, os.PathLike)):
+        raise TypeError(f"out_dir must be a directory path (str or path-like), got {type(out_dir).__name__}")
     out = check_output_directory(Path(out_dir), (RESULT_ARRAYS, RESULT_JSON))
     arrays = _arrays_of(result)
     out.mkdir(parents=True, exist_ok=True)

@@ -49,6 +49,15 @@ class TeamComparison:
 
 def compare_results(results: dict, target_area: float = DEFAULT_TARGET_AREA) -> list[TeamComparison]:
     """Per-team figures of merit of results keyed by mode (each from the same scenario and seed)."""
+    from collections.abc import Mapping
+
+    from ..results import SimulationResult
+
+    if not isinstance(results, Mapping):
+        raise TypeError(f"results must be a dict of mode -> SimulationResult, got {type(results).__name__}")
+    for key, value in results.items():
+        if not isinstance(value, SimulationResult):
+            raise TypeError(f"results[{key!r}] must be a planner.SimulationResult, got {type(value).__name__}")
     rows = []
     for mode, result in results.items():
         summary = result_summary(result)

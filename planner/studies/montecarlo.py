@@ -378,7 +378,9 @@ def montecarlo(
         ``out_dir`` (or its ``runs/``) cannot be a writable directory: checked before any run.
     """
     t_start = time.perf_counter()
-    scenario, runs, steps, horizon = _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, target_area)
+    scenario, runs, steps, horizon = _check_arguments(
+        scenario, runs, mode, steps, horizon, gradient, workers, target_area, executor, progress
+    )
     seq = _seed_sequence(seed)
     if isinstance(seq.entropy, (list, tuple)) or seq.entropy is None:
         raise ValueError("seed: a SeedSequence with a list of entropy words is not supported; give an int")
@@ -426,7 +428,7 @@ def montecarlo(
     return summary
 
 
-def _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, target_area):
+def _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, target_area, executor=None, progress=None):
     """The campaign's arguments checked: ``(scenario, runs, steps, horizon)``."""
     if isinstance(scenario, (str, os.PathLike)):
         scenario = load_scenario(scenario)
@@ -443,6 +445,13 @@ def _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, ta
         raise ValueError(f"target_area must be a finite number > 0 (m^2), got {target_area!r}")
     if gradient not in GRADIENTS:
         raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise TypeError(
+            f"executor must be a concurrent.futures.Executor (anything with submit(), e.g. "
+            f"dask.distributed.Client(address).get_executor()) or None, got {type(executor).__name__} {executor!r:.40}"
+        )
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be callable as progress(done, total) or None, got {type(progress).__name__} {progress!r:.40}")
     return scenario, int(runs), int(steps), int(horizon)
 
 

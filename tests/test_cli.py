@@ -422,6 +422,24 @@ def test_a_rerun_removes_what_an_earlier_run_left_and_says_which(run_dir, tmp_pa
     assert SimulationResult.load(out).steps == 4
 
 
+def test_one_target_area_default_for_compare_montecarlo_and_the_library():
+    """Issue 13, defect 15: the A_1sigma target has one default, 1e-3 m^2, wherever it is asked for."""
+    import inspect
+
+    from planner.cli import build_parser
+    from planner.studies import DEFAULT_TARGET_AREA
+    from planner.studies.montecarlo import DEFAULT_TARGET_AREA as MONTECARLO_DEFAULT
+
+    parser = build_parser()
+    compare = parser.parse_args(["compare", "s.toml"]).target_area
+    campaign = parser.parse_args(["montecarlo", "s.toml"]).target_area
+    assert compare == campaign == DEFAULT_TARGET_AREA == MONTECARLO_DEFAULT == 1e-3
+    assert inspect.signature(montecarlo).parameters["target_area"].default == DEFAULT_TARGET_AREA
+    for command in ("compare", "montecarlo"):
+        text = " ".join(uavplan(command, "--help").stdout.split())
+        assert "(default: 0.001)" in text.rsplit("--target-area M2", 1)[1][:200]
+
+
 # ---- compare, demo
 
 

@@ -63,7 +63,9 @@ def test_recorded_montecarlo_summary_is_reproduced():
 
     doc = json.loads((GOLDEN / "montecarlo_fig1e.json").read_text())
     scenario = scenario_from_dict(record.tomllib.loads(doc["scenario_toml"]))
-    summary = montecarlo(scenario, runs=4, mode="myopic", steps=200, seed=21, workers=1, keep_runs=False, figure=False)
+    # Recorded with the campaign target of its day, 10 m^2 (since issue 13 the default is 1e-3 m^2).
+    target = doc["summary"]["target_area_m2"]
+    summary = montecarlo(scenario, runs=4, mode="myopic", steps=200, seed=21, workers=1, keep_runs=False, figure=False, target_area=target)
     got = json.loads(json.dumps(summary.to_dict()))
     for volatile in ("wall_time_s", "versions", "backend"):
         got.pop(volatile, None)

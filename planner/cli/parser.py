@@ -249,8 +249,8 @@ def _add_montecarlo(sub, formatter) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster of this scheduler (e.g. tcp://host:8786)")
     p.add_argument("--connect-timeout", type=_positive_float, default=10.0, metavar="SECONDS",
                    help="time allowed to reach the Dask scheduler (default: 10)")
-    p.add_argument("--target-area", type=_positive_float, default=10.0, metavar="M2",
-                   help="A_1sigma level (m^2) whose first crossing runs.csv reports (default: 10)")
+    p.add_argument("--target-area", type=_positive_float, default=DEFAULT_TARGET_AREA, metavar="M2",
+                   help=f"A_1sigma level (m^2) whose first crossing runs.csv reports, as in compare (default: {DEFAULT_TARGET_AREA:g})")
     p.add_argument("--out", metavar="DIR", help="campaign directory (default: out/<scenario name>-montecarlo-<mode>)")
     _common(p)
     p.set_defaults(handler=cmd_montecarlo)

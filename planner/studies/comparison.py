@@ -9,9 +9,12 @@ import numpy as np
 
 from ..results import result_summary
 
-# The A_1sigma target of the comparison, m^2 (about a 2.5 cm x 1.3 cm 1-sigma ellipse at the
-# paper's noise levels; reached after roughly 1100-1300 s in the paper scenarios).
 DEFAULT_TARGET_AREA = 1e-3
+"""m^2: the ``A_1sigma`` target of comparisons and Monte Carlo campaigns (``--target-area``).
+
+About a 2.5 cm x 1.3 cm 1-sigma ellipse at the paper's noise levels, reached after roughly
+800-1200 s in the paper scenarios; a campaign of fewer steps reports how many runs reached it.
+"""
 
 
 def time_to_target(result, target_area: float) -> np.ndarray:

@@ -63,6 +63,7 @@ from ..results import SimulationResult, load_result_file, save_result_file, to_j
 from ..scenario import Scenario, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
 from ..steering import GRADIENTS, MyopicPlanner, RecedingHorizonPlanner
 from .campaign_summary import CAMPAIGN_VERSION, MonteCarloSummary, SeriesStats, _light, _summarise
+from .comparison import DEFAULT_TARGET_AREA  # one default for campaigns and comparisons: 1e-3 m^2
 
 __all__ = [
     "MonteCarloSummary",
@@ -77,8 +78,6 @@ log = logging.getLogger(__name__)
 
 
 
-DEFAULT_TARGET_AREA = 10.0
-"""m^2: the ``A_1sigma`` level whose first crossing ``runs.csv`` reports (``time_to_target``)."""
 
 CAMPAIGN_FORMAT = "uavplan-montecarlo"
 RUNS_DIR = "runs"
@@ -360,7 +359,8 @@ def montecarlo(
     progress : callable, optional
         ``progress(done, total)`` after each finished run (also once at the start).
     target_area : float, m^2
-        ``A_1sigma`` level of the ``time_to_target`` columns.
+        ``A_1sigma`` level of the ``time_to_target`` columns (default
+        :data:`~planner.studies.comparison.DEFAULT_TARGET_AREA`, 1e-3 m^2, as in the comparison).
     keep_runs : bool
         Keep every :class:`SimulationResult` in :attr:`MonteCarloSummary.runs`.
     figure : bool

@@ -404,7 +404,7 @@ def test_a_rerun_removes_what_an_earlier_run_left_and_says_which(run_dir, tmp_pa
         assert uavplan("export", out, "--origin", "47,8", "--format", fmt).returncode == 0
     (out / "notes.txt").write_text("mine")
     earlier = {p.name for p in out.iterdir()}
-    assert {"trajectories.gif", "allocation.png", "mission.geojson", "uav_00.waypoints"} <= earlier
+    assert {"trajectories.gif", "allocation.png", "mission.geojson", "uav_01.waypoints"} <= earlier
 
     bad = tmp_path / "bad.toml"
     bad.write_text("speed = -1\n")
@@ -416,7 +416,7 @@ def test_a_rerun_removes_what_an_earlier_run_left_and_says_which(run_dir, tmp_pa
     now = {p.name for p in out.iterdir()}
     assert now == {"result.npz", "result.json", "trajectories.png", "metrics.png", "notes.txt"}, now
     removed = sorted(earlier - now)
-    assert "trajectories.gif" in removed and "uav_05.waypoints" in removed
+    assert "trajectories.gif" in removed and "uav_06.waypoints" in removed
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and all(name in lines[0] for name in removed) and str(out) in lines[0], lines
     assert SimulationResult.load(out).steps == 4
@@ -438,6 +438,34 @@ def test_one_target_area_default_for_compare_montecarlo_and_the_library():
     for command in ("compare", "montecarlo"):
         text = " ".join(uavplan(command, "--help").stdout.split())
         assert "(default: 0.001)" in text.rsplit("--target-area M2", 1)[1][:200]
+
+
+def test_numbering_is_one_based_in_everything_people_read(tmp_path):
+    """Issue 13, defect 14: team 1 and UAV 1 are the first everywhere a person reads."""
+    unnamed = tmp_path / "unnamed.toml"
+    unnamed.write_text("\n".join(line for line in FIG1A.read_text().splitlines() if not line.startswith('name = "team')))
+    assert all(t.name == "" for t in load_scenario(unnamed).teams)
+    checked = uavplan("validate", unnamed).stdout
+    assert "team 1: 3 UAVs" in checked and "team 2: 3 UAVs" in checked and "team 0" not in checked
+    out = tmp_path / "run"
+    proc = uavplan("run", unnamed, "--steps", 3, "--out", out)
+    assert proc.returncode == 0 and "  team 1: final error" in proc.stdout and "team 0" not in proc.stdout, proc.stdout
+    pair = json.loads((out / "result.json").read_text())["summary"]["closest_uav_pair"]
+    assert all(1 <= u <= 6 for u in pair)
+    assert uavplan("export", out, "--origin", "47,8").returncode == 0
+    assert sorted(p.name for p in out.glob("uav_*.waypoints")) == [f"uav_{u:02d}.waypoints" for u in range(1, 7)]
+    assert uavplan("export", out, "--origin", "47,8", "--format", "geojson").returncode == 0
+    features = json.loads((out / "mission.geojson").read_text())["features"]
+    paths = [f["properties"] for f in features if f["properties"]["kind"] == "path"]
+    assert [p["uav"] for p in paths] == [1, 2, 3, 4, 5, 6] and [p["team"] for p in paths] == [1, 1, 1, 2, 2, 2]
+    assert sorted(f["properties"]["team"] for f in features if f["properties"]["kind"] == "emitter") == [1, 2]
+    assert sorted(f["properties"]["threat"] for f in features if f["properties"]["kind"] == "threat") == [1, 2, 3]
+    mc = tmp_path / "mc"
+    proc = uavplan("montecarlo", unnamed, "--runs", 2, "--steps", 3, "--workers", 1, "--out", mc)
+    assert proc.returncode == 0 and "  team 1: final error" in proc.stdout and "team 0" not in proc.stdout, proc.stdout
+    header = (mc / "runs.csv").read_text().splitlines()[0]
+    assert "team1_final_rmse_m" in header and "team2_final_rmse_m" in header and "team0" not in header
+    assert sorted(json.loads((mc / "summary.json").read_text())["final"]) == ["team1", "team2"]
 
 
 # ---- compare, demo

@@ -61,7 +61,7 @@ def test_local_to_geodetic_inverts_exactly():
 def test_qgc_wpl_loads_in_pymavlink(saved, tmp_path):
     result, out = saved
     files = export(out, ORIGIN, fmt="qgc-wpl", out_dir=tmp_path, every=10, altitude=150.0)
-    assert [f.name for f in files] == [f"uav_{u:02d}.waypoints" for u in range(result.positions.shape[1])]
+    assert [f.name for f in files] == [f"uav_{u + 1:02d}.waypoints" for u in range(result.positions.shape[1])]
     ks = [0, 10, 20, 25]
     for u, path in enumerate(files):
         assert path.read_text().splitlines()[0] == "QGC WPL 110"
@@ -88,8 +88,8 @@ def test_geojson(saved, tmp_path):
     lines = [f for f in doc["features"] if f["geometry"]["type"] == "LineString"]
     points = [f for f in doc["features"] if f["geometry"]["type"] == "Point"]
     U = result.positions.shape[1]
-    assert [f["properties"]["uav"] for f in lines] == list(range(U))
-    assert [f["properties"]["team"] for f in lines] == result.team_of_uav.tolist()
+    assert [f["properties"]["uav"] for f in lines] == list(range(1, U + 1))  # one-based
+    assert [f["properties"]["team"] for f in lines] == (result.team_of_uav + 1).tolist()
     assert [f["properties"]["sensors"] for f in lines] == [[s] for s in result.sensors[0].tolist()]
     kinds = [f["properties"]["kind"] for f in points]
     assert kinds.count("emitter") == 2 and kinds.count("estimate") == 2
@@ -100,7 +100,7 @@ def test_geojson(saved, tmp_path):
         assert coords.shape == (len(ks), 3)
         back = local_of(coords[:, 1], coords[:, 0], coords[:, 2])
         np.testing.assert_allclose(back, result.positions[ks, u, :], atol=1e-6, rtol=0)
-    emitter = next(f for f in points if f["properties"]["kind"] == "emitter" and f["properties"]["team"] == 1)
+    emitter = next(f for f in points if f["properties"]["kind"] == "emitter" and f["properties"]["team"] == 2)
     lon, lat, h = emitter["geometry"]["coordinates"]
     np.testing.assert_allclose(local_of(lat, lon, h), result.emitters[1], atol=1e-6, rtol=0)
 
@@ -228,4 +228,4 @@ def test_a_smaller_mission_removes_the_waypoint_files_of_a_larger_one(saved, tmp
     with caplog.at_level("WARNING"):
         files = export(small, ORIGIN, out_dir=tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in files) and len(files) == 3
-    assert any("uav_05.waypoints" in record.getMessage() and "removed" in record.getMessage() for record in caplog.records)
+    assert any("uav_06.waypoints" in record.getMessage() and "removed" in record.getMessage() for record in caplog.records)

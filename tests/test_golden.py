@@ -71,4 +71,8 @@ def test_recorded_montecarlo_summary_is_reproduced():
         got.pop(volatile, None)
     for row in got.get("table", []):
         row.pop("wall_time_s", None)
-    assert got == doc["summary"]
+    # The recording numbered teams from 0 ("team0", "team1"); since issue 13 what people read
+    # numbers them from 1. The mapping is mechanical: recorded "team{i}" is "team{i + 1}" now.
+    want = dict(doc["summary"])
+    want["final"] = {f"team{int(key[len('team'):]) + 1}": value for key, value in want["final"].items()}
+    assert got == want

@@ -68,13 +68,13 @@ def test_summary_content(serial, scenario):
     np.testing.assert_allclose(serial.rmse.p95, np.percentile(errors, 95, axis=0), rtol=1e-12)
     np.testing.assert_allclose(serial.rmse_ensemble, np.sqrt(np.mean(errors**2, axis=0)), rtol=1e-12)
     for i, row in enumerate(serial.table):
-        assert row["team1_final_rmse_m"] == float(serial.runs[i].rmse[-1, 1])
-        assert row["team0_final_area_1sigma_m2"] == float(serial.runs[i].area_1sigma[-1, 0])
+        assert row["team2_final_rmse_m"] == float(serial.runs[i].rmse[-1, 1])
+        assert row["team1_final_area_1sigma_m2"] == float(serial.runs[i].area_1sigma[-1, 0])
         below = np.flatnonzero(serial.runs[i].area_1sigma[:, 0] <= serial.target_area)
         expected = below[0] * scenario.dt if below.size else math.nan
-        assert row["team0_time_to_target_s"] == expected or (math.isnan(expected) and math.isnan(row["team0_time_to_target_s"]))
+        assert row["team1_time_to_target_s"] == expected or (math.isnan(expected) and math.isnan(row["team1_time_to_target_s"]))
     # different runs are different draws
-    assert len({row["team0_final_rmse_m"] for row in serial.table}) == RUNS
+    assert len({row["team1_final_rmse_m"] for row in serial.table}) == RUNS
     doc = json.loads(json.dumps(serial.to_dict(), allow_nan=False))
     assert doc["runs"] == RUNS and len(doc["series"]["rmse_m"]["median"]) == STEPS + 1
 
@@ -122,9 +122,9 @@ def test_out_dir_writes_resumes_and_refuses_another_campaign(serial, scenario, t
     assert (out / "runs" / "run_00000.npz").stat().st_mtime_ns == stamp
     assert_same_numbers(serial, full)
     rows = (out / "runs.csv").read_text().splitlines()
-    assert rows[0].startswith("run,seed_entropy,seed_spawn_key,team0_final_rmse_m")
+    assert rows[0].startswith("run,seed_entropy,seed_spawn_key,team1_final_rmse_m")
     assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(RUNS))
-    assert float(rows[1].split(",")[3]) == serial.table[0]["team0_final_rmse_m"]
+    assert float(rows[1].split(",")[3]) == serial.table[0]["team1_final_rmse_m"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == RUNS and summary["resumed_runs"] == 2
     assert len(summary["series"]["area_1sigma_m2"]["p95"]) == STEPS + 1

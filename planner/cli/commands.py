@@ -123,7 +123,7 @@ def cmd_montecarlo(args) -> int:
     ]
     final = summary.to_dict()["final"]
     for i, name in enumerate(_team_names(scenario)):
-        team = final[f"team{i}"]
+        team = final[f"team{i + 1}"]
         e, a = team["final_rmse_m"], team["final_area_1sigma_m2"]
         lines.append(
             f"  {name}: final error median {_fmt(e['median'], 'm')} (5-95 %: {_fmt(e['p5'])}-{_fmt(e['p95'])}), "

@@ -141,7 +141,8 @@ def _print(args, *lines: str) -> None:
 
 
 def _team_names(scenario) -> list[str]:
-    return [t.name or f"team {i}" for i, t in enumerate(scenario.teams)]
+    """What a person reads for each team: its name, else "team 1", "team 2", ... (one-based)."""
+    return [t.name or f"team {i + 1}" for i, t in enumerate(scenario.teams)]
 
 
 def _figure_of(drawn):
@@ -213,7 +214,7 @@ def _report_result(result, label: str) -> list[str]:
     from ..results import result_summary
 
     s = result_summary(result)
-    names = _team_names(result.scenario) if result.scenario is not None else [f"team {i}" for i in range(len(s["final_rmse_m"]))]
+    names = _team_names(result.scenario) if result.scenario is not None else [f"team {i + 1}" for i in range(len(s["final_rmse_m"]))]
     lines = [f"{label}: {s['steps']} steps in {_fmt(result.metadata.get('wall_time'), 's', 3)}"]
     for i, name in enumerate(names):
         lines.append(

@@ -72,7 +72,7 @@ _EXPORT_EPILOG = f"""\
 converts the local east-north paths to WGS 84 with pymap3d, ORIGIN being the geodetic
 position of the local frame's origin (ALT ellipsoidal, m, default 0, from -1000 to 10000);
 southern latitudes and western longitudes are negative (--origin -34.9,138.6).
-  qgc-wpl: one QGroundControl 'QGC WPL 110' mission per UAV (uav_00.waypoints, ...):
+  qgc-wpl: one QGroundControl 'QGC WPL 110' mission per UAV (uav_01.waypoints, ...):
            item 0 = home (the origin), then NAV_WAYPOINT items at --altitude above home.
   geojson: mission.geojson, a FeatureCollection with a LineString per UAV and points for
            the emitters, the final estimates and the threats.

@@ -4,12 +4,13 @@ A saved result (``uavplan run``) holds every UAV's path in the local east-north 
 metres. Given the geodetic origin of that frame, :func:`export` writes
 
 * ``qgc-wpl``: one QGroundControl ``QGC WPL 110`` mission file per UAV
-  (``uav_00.waypoints``, ``uav_01.waypoints``, ...), loadable by QGroundControl, Mission
+  (``uav_01.waypoints``, ``uav_02.waypoints``, ...: UAVs and teams are numbered from 1 in
+  every file a person reads), loadable by QGroundControl, Mission
   Planner and pymavlink's ``mavwp.MAVWPLoader``. Item 0 is the home position (the origin,
   frame 0 = global, absolute altitude); then one ``MAV_CMD_NAV_WAYPOINT`` (16) per kept
   step, in frame 3 (global, altitude relative to home) at the flight altitude.
 * ``geojson``: one ``mission.geojson`` FeatureCollection with a LineString per UAV
-  (properties ``uav``, ``team``, ``team_name``, ``sensors``) and Point features for the
+  (properties ``uav``, ``team`` (both from 1), ``team_name``, ``sensors``) and Point features for the
   true emitters, the final estimates and the threats.
 
 Geodesy is pymap3d's (WGS 84): a waypoint is the point at geodetic height
@@ -23,7 +24,7 @@ features (emitters, threats) are placed the same way at the origin's height.
 Examples
 --------
 >>> export("out/fig1a", origin=(47.3977, 8.5456, 408.0), fmt="qgc-wpl")   # doctest: +SKIP
-[PosixPath('out/fig1a/uav_00.waypoints'), ...]
+[PosixPath('out/fig1a/uav_01.waypoints'), ...]
 """
 
 from __future__ import annotations
@@ -314,7 +315,7 @@ def _write_wpl(mission: _Mission, out: Path) -> list[Path]:
     """One QGC WPL 110 mission per UAV: ``uav_NN.waypoints``."""
     written = []
     for u in range(mission.lat.shape[0]):
-        path = out / f"uav_{u:02d}.waypoints"
+        path = out / f"uav_{u + 1:02d}.waypoints"  # one-based, as the UAVs of the GeoJSON and the reports
         atomic_write_text(path, _wpl_text(mission.origin, mission.lat[u], mission.lon[u], mission.altitude))
         written.append(path)
     return written
@@ -371,8 +372,8 @@ def _write_geojson(mission: _Mission, out: Path) -> list[Path]:
                 "geometry": _line_geometry(coordinates),
                 "properties": {
                     "kind": "path",
-                    "uav": u,
-                    "team": team,
+                    "uav": u + 1,  # one-based, as people number UAVs and teams
+                    "team": team + 1,
                     "team_name": team_names[team] if team < len(team_names) else "",
                     "sensors": _sensor_list(sensors[:, u]),
                     "altitude_above_home_m": mission.altitude,
@@ -387,14 +388,14 @@ def _write_geojson(mission: _Mission, out: Path) -> list[Path]:
     final_error = np.sqrt(result.squared_error[-1])
     for i, emitter in enumerate(np.asarray(result.emitters, dtype=float)):
         name = team_names[i] if i < len(team_names) else ""
-        features.append(point(emitter, kind="emitter", team=i, team_name=name))
-        estimate_properties = {"kind": "estimate", "team": i, "team_name": name, "step": int(result.steps)}
+        features.append(point(emitter, kind="emitter", team=i + 1, team_name=name))
+        estimate_properties = {"kind": "estimate", "team": i + 1, "team_name": name, "step": int(result.steps)}
         if np.isfinite(final_error[i]):
             estimate_properties["error_m"] = float(final_error[i])
         features.append(point(result.estimates[-1, i], **estimate_properties))
     if scenario is not None:
         for j, threat in enumerate(scenario.threats):
-            features.append(point(threat.center, kind="threat", threat=j, kappa_m=float(threat.kappa)))
+            features.append(point(threat.center, kind="threat", threat=j + 1, kappa_m=float(threat.kappa)))
     document = {
         "type": "FeatureCollection",
         "features": features,

@@ -210,7 +210,8 @@ def result_summary(result) -> dict[str, Any]:
     Keys: ``steps``, ``final_rmse_m`` and ``final_area_1sigma_m2`` and
     ``final_crlb_trace_m2`` (one per team), ``min_distance_to_threats_m`` (one per threat,
     any UAV, any step), ``min_distance_to_emitters_m`` (per team, its own UAVs),
-    ``min_distance_between_uavs_m`` with ``closest_uav_pair``, ``median_planning_time_s``,
+    ``min_distance_between_uavs_m`` with ``closest_uav_pair`` (the two UAVs' numbers, from 1:
+    UAV ``n`` is index ``n - 1`` of the arrays), ``median_planning_time_s``,
     ``fallback_steps``, ``keep_out_steps``, ``estimator_failures`` and ``wall_time_s``.
     """
     positions = np.asarray(result.positions, dtype=float)
@@ -233,7 +234,7 @@ def result_summary(result) -> dict[str, Any]:
     ]
     closest, pair = _min_pair_distance(positions)
     summary["min_distance_between_uavs_m"] = _finite_or_none(closest)
-    summary["closest_uav_pair"] = pair
+    summary["closest_uav_pair"] = None if pair is None else [u + 1 for u in pair]  # UAV numbers, from 1
     planning = np.asarray(result.planning_time, dtype=float)
     summary["median_planning_time_s"] = _finite_or_none(np.median(planning)) if planning.size else None
     summary["fallback_steps"] = int(np.count_nonzero(result.fallback))

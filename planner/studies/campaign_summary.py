@@ -37,10 +37,11 @@ class MonteCarloSummary:
     ----------
     table : tuple of dict
         One row per run, ordered by run index (the rows of ``runs.csv``): ``run``,
-        ``seed_entropy``, ``seed_spawn_key``, then per team ``t`` ``team{t}_final_rmse_m``,
-        ``team{t}_final_area_1sigma_m2``, ``team{t}_time_to_target_s`` (first time
-        ``A_1sigma <= target_area``; ``nan`` if never), and ``fallback_steps``,
-        ``estimator_failures``, ``wall_time_s``.
+        ``seed_entropy``, ``seed_spawn_key``, then per team ``n = 1, 2, ...`` (one-based, as
+        people number teams; team ``n`` is index ``n - 1`` of the arrays)
+        ``team{n}_final_rmse_m``, ``team{n}_final_area_1sigma_m2``,
+        ``team{n}_time_to_target_s`` (first time ``A_1sigma <= target_area``; ``nan`` if
+        never), and ``fallback_steps``, ``estimator_failures``, ``wall_time_s``.
     time : (steps+1,) ndarray, s
     rmse, area_1sigma : SeriesStats
         Mean, median, 5th and 95th percentile over runs of each run's estimation error
@@ -88,10 +89,11 @@ class MonteCarloSummary:
         """The content of ``summary.json`` (standard JSON: non-finite numbers as ``null``)."""
         final = {}
         for t in range(self.n_teams):
-            rows_rmse = np.array([row[f"team{t}_final_rmse_m"] for row in self.table], dtype=float)
-            rows_area = np.array([row[f"team{t}_final_area_1sigma_m2"] for row in self.table], dtype=float)
-            rows_time = np.array([row[f"team{t}_time_to_target_s"] for row in self.table], dtype=float)
-            final[f"team{t}"] = {
+            key = _team_key(t)
+            rows_rmse = np.array([row[f"{key}_final_rmse_m"] for row in self.table], dtype=float)
+            rows_area = np.array([row[f"{key}_final_area_1sigma_m2"] for row in self.table], dtype=float)
+            rows_time = np.array([row[f"{key}_time_to_target_s"] for row in self.table], dtype=float)
+            final[key] = {
                 "name": self.team_names[t] if t < len(self.team_names) else "",
                 "final_rmse_m": _stats_dict(rows_rmse),
                 "final_area_1sigma_m2": _stats_dict(rows_area),
@@ -114,7 +116,7 @@ class MonteCarloSummary:
             "wall_time_s": self.wall_time,
             "backend": self.backend,
             "versions": versions(),
-            "final": final,
+            "final": final,  # "team1", "team2", ...: one-based
             "time_s": _json_series(self.time),
             "series": {
                 "layout": "[time index][team]",
@@ -134,6 +136,11 @@ class MonteCarloSummary:
         for row in self.table:
             writer.writerow({k: (" ".join(map(str, v)) if isinstance(v, (list, tuple)) else _csv_value(v)) for k, v in row.items()})
         return buffer.getvalue()
+
+
+def _team_key(index: int) -> str:
+    """``"team1"`` for team index 0: the keys of ``runs.csv`` and ``summary.json`` are one-based."""
+    return f"team{index + 1}"
 
 
 def _csv_value(value):
@@ -187,9 +194,10 @@ def _row(result: SimulationResult, run: int, dt: float, target_area: float) -> d
     rmse, area = result.rmse[-1], result.area_1sigma[-1]
     for t in range(rmse.shape[0]):
         below = np.flatnonzero(result.area_1sigma[:, t] <= target_area)
-        row[f"team{t}_final_rmse_m"] = float(rmse[t])
-        row[f"team{t}_final_area_1sigma_m2"] = float(area[t])
-        row[f"team{t}_time_to_target_s"] = float(below[0] * dt) if below.size else math.nan
+        key = _team_key(t)
+        row[f"{key}_final_rmse_m"] = float(rmse[t])
+        row[f"{key}_final_area_1sigma_m2"] = float(area[t])
+        row[f"{key}_time_to_target_s"] = float(below[0] * dt) if below.size else math.nan
     row["fallback_steps"] = int(np.count_nonzero(result.fallback))
     row["estimator_failures"] = int(np.count_nonzero(~result.estimator_success))
     row["wall_time_s"] = float(md.get("wall_time", math.nan))

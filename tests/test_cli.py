@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import os
 import shutil
@@ -466,6 +467,42 @@ def test_numbering_is_one_based_in_everything_people_read(tmp_path):
     header = (mc / "runs.csv").read_text().splitlines()[0]
     assert "team1_final_rmse_m" in header and "team2_final_rmse_m" in header and "team0" not in header
     assert sorted(json.loads((mc / "summary.json").read_text())["final"]) == ["team1", "team2"]
+
+
+# ---- progress for every long phase, on a terminal only (issue 13, defect 13)
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def _stderr_of(argv, monkeypatch, terminal: bool) -> str:
+    from planner.cli import main
+
+    err = _Terminal() if terminal else io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    assert main([str(a) for a in argv]) == 0
+    return err.getvalue()
+
+
+def test_every_long_phase_shows_progress_on_a_terminal(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    shown = _stderr_of(["run", FIG2, "--steps", 6, "--out", out, "--animate", "--frames", 4], monkeypatch, terminal=True)
+    for phase in ("fig2_dynamic (myopic)", "result.npz", "trajectories.png", "metrics.png", "allocation.png", "trajectories.gif"):
+        assert phase in shown, (phase, shown[-600:])
+    assert "frame" in shown and "/5" in shown  # four frames and the encoding of the GIF
+    shown = _stderr_of(["export", out, "--origin", "47,8", "--format", "geojson"], monkeypatch, terminal=True)
+    assert "mission.geojson" in shown
+    shown = _stderr_of(["compare", FIG1A, "--steps", 2, "--horizon", 3, "--out", tmp_path / "cmp"], monkeypatch, terminal=True)
+    assert all(phase in shown for phase in ("(myopic)", "(horizon)", "comparison.png")), shown[-600:]
+    shown = _stderr_of(["montecarlo", FIG1A, "--runs", 2, "--steps", 2, "--workers", 1, "--out", tmp_path / "mc"], monkeypatch, terminal=True)
+    assert all(phase in shown for phase in ("run", "montecarlo.png")), shown[-600:]
+
+
+def test_no_progress_off_a_terminal_or_with_quiet(tmp_path, monkeypatch):
+    assert _stderr_of(["run", FIG2, "--steps", 3, "--out", tmp_path / "a", "--animate", "--frames", 2], monkeypatch, terminal=False) == ""
+    assert _stderr_of(["run", FIG2, "--steps", 3, "--out", tmp_path / "b", "--animate", "--frames", 2, "--quiet"], monkeypatch, terminal=True) == ""
 
 
 # ---- compare, demo

@@ -15,6 +15,7 @@ from .common import (
     _fmt,
     _load_scenario,
     _one_line,
+    _phases,
     _print,
     _progress,
     _remove_earlier_outputs,
@@ -32,7 +33,7 @@ def cmd_run(args) -> int:
     scenario = _load_scenario(args.scenario)
     out = _check_out(Path(args.out) if args.out else _default_out(args.scenario), RUN_FILES)
     result = _simulate(scenario, args, args.mode, f"{Path(args.scenario).stem} ({args.mode})")
-    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
+    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames, quiet=args.quiet)
     _print(args, *_report_result(result, f"{Path(args.scenario).name}, {args.mode}, seed {args.seed}"))
     _print(args, f"wrote {out}/: " + ", ".join(p.name for p in written))
     return 0
@@ -43,7 +44,7 @@ def cmd_demo(args) -> int:
     scenario = _load_scenario(str(path))
     out = _check_out(Path(args.out), RUN_FILES)
     result = _simulate(scenario, args, "myopic", "demo (paper Fig. 1a)")
-    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
+    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames, quiet=args.quiet)
     _print(args, *_report_result(result, "paper Fig. 1a (two SC teams), myopic, seed 0"))
     _print(args, f"wrote {out}/: " + ", ".join(p.name for p in written))
     return 0
@@ -64,7 +65,9 @@ def cmd_compare(args) -> int:
         results[mode].save(out / mode)
     from .. import plotting
 
-    figure = _save(plotting.plot_comparison(results), out / "comparison.png")
+    with _phases(1, f"writing {out}", args.quiet) as begin:
+        begin("comparison.png")
+        figure = _save(plotting.plot_comparison(results), out / "comparison.png")
     rows = compare_results(results, args.target_area)
     summaries = {mode: result_summary(r) for mode, r in results.items()}
     print(f"{Path(args.scenario).name}: {args.steps} steps, seed {args.seed}, horizon H = {args.horizon}")
@@ -113,8 +116,13 @@ def cmd_montecarlo(args) -> int:
         else:
             kwargs["workers"] = args.workers
         description = f"{Path(args.scenario).stem} ({args.mode}, {args.steps} steps)"
-        callback = stack.enter_context(_progress(args.runs, description, args.quiet, unit="run"))
-        summary = montecarlo(scenario, progress=callback, **kwargs)
+        with _progress(args.runs, description, args.quiet, unit="run") as callback:
+            summary = montecarlo(scenario, progress=callback, figure=False, **kwargs)
+    from ..plotting import plot_montecarlo
+
+    with _phases(1, f"writing {out}", args.quiet) as begin:
+        begin("montecarlo.png")
+        _save(plot_montecarlo(summary), out / "montecarlo.png")
     backend = f"Dask at {args.scheduler}" if args.scheduler else summary.backend
     resumed = f", {summary.resumed} resumed from {out}" if summary.resumed else ""
     lines = [
@@ -148,7 +156,9 @@ def cmd_export(args) -> int:
             raise UsageError(f"{result_dir}: not a result directory (no {name}); write one with 'uavplan run'")
     _check_out(Path(args.out) if args.out else result_dir, ("mission.geojson",), "--out" if args.out else "RESULT_DIR")
     try:
-        written = export(result_dir, origin, fmt=args.format, out_dir=args.out, every=args.every, altitude=args.altitude)
+        with _phases(1, f"export to {args.out or result_dir}", args.quiet) as begin:
+            begin("mission.geojson" if args.format == "geojson" else "uav_*.waypoints")
+            written = export(result_dir, origin, fmt=args.format, out_dir=args.out, every=args.every, altitude=args.altitude)
     except (ValueError, TypeError) as exc:
         # A result.json whose scenario no longer validates, or a corrupt file: bad input.
         raise UsageError(_one_line(str(exc))) from exc

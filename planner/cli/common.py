@@ -102,22 +102,52 @@ def _check_out(directory: Path, files=(), option: str = "--out") -> Path:
         raise UsageError(f"{option}: {exc}") from None
 
 
+def _on_terminal(quiet: bool) -> bool:
+    """Progress bars show only on a terminal (not in a pipe, a file or a CI log) and not with ``--quiet``."""
+    return not quiet and hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
+
+
 @contextlib.contextmanager
 def _progress(total: int, description: str, quiet: bool, unit: str = "step"):
     """A tqdm bar on stderr (off with ``--quiet`` or when stderr is not a terminal); yields a callback."""
-    disable = quiet or not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
-    if disable:
+    if not _on_terminal(quiet):
         yield None
         return
     from tqdm import tqdm
 
     bar = tqdm(total=total, desc=description, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
 
-    def callback(done: int, _total: int) -> None:
+    def callback(done: int, total: int) -> None:
+        if total != bar.total:
+            bar.total = total
         bar.update(done - bar.n)
 
     try:
         yield callback
+    finally:
+        bar.close()
+
+
+@contextlib.contextmanager
+def _phases(total: int, description: str, quiet: bool):
+    """A bar over ``total`` named phases (figures, files); yields ``begin(name)``, called as each starts."""
+    if not _on_terminal(quiet):
+        yield lambda name: None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=description, unit="file", file=sys.stderr, dynamic_ncols=True, leave=False)
+    started = False
+
+    def begin(name: str) -> None:
+        nonlocal started
+        if started:
+            bar.update(1)
+        started = True
+        bar.set_postfix_str(name)  # refreshes: the name shows while the phase runs
+
+    try:
+        yield begin
     finally:
         bar.close()
 
@@ -167,6 +197,14 @@ def _save(drawn, path: Path) -> Path:
     return save_figure(_figure_of(drawn), path)
 
 
+def _animate(result, path: Path, frames: int, quiet: bool) -> Path:
+    """The GIF, with a bar over its frames and the encoding that follows them."""
+    from .. import plotting
+
+    with _progress(frames + 1, path.name, quiet, unit="frame") as callback:
+        return plotting.animate_trajectories(result, path, frames=frames, progress=callback)
+
+
 def _remove_earlier_outputs(out: Path, writes) -> list[Path]:
     """Delete what an earlier run left in ``out`` that this one will not replace, and say which.
 
@@ -189,7 +227,7 @@ def _remove_earlier_outputs(out: Path, writes) -> list[Path]:
     return stale
 
 
-def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list[Path]:
+def _write_run_outputs(result, out: Path, *, animate: bool, frames: int, quiet: bool = False) -> list[Path]:
     from .. import plotting
 
     dynamic = result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams)
@@ -197,16 +235,21 @@ def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list
     writes |= {"allocation.png"} if dynamic else set()
     writes |= {"trajectories.gif"} if animate else set()
     _remove_earlier_outputs(out, writes)
-    result.save(out)
-    written = [out / "result.npz", out / "result.json"]
-    written.append(_save(plotting.plot_trajectories(result), out / "trajectories.png"))
-    written.append(_save(plotting.plot_metrics(result), out / "metrics.png"))
+    figures = [("trajectories.png", plotting.plot_trajectories), ("metrics.png", plotting.plot_metrics)]
     if dynamic:
-        written.append(_save(plotting.plot_allocation(result), out / "allocation.png"))
-    if animate:
-        # animate_trajectories writes atomically itself: a temporary of a temporary would be
-        # named ..trajectories.gif.X.tmp.gif.Y.tmp.gif and outlive a killed run.
-        written.append(plotting.animate_trajectories(result, out / "trajectories.gif", frames=frames))
+        figures.append(("allocation.png", plotting.plot_allocation))
+    written = [out / "result.npz", out / "result.json"]
+    with _phases(1 + len(figures) + animate, f"writing {out}", quiet) as begin:
+        begin("result.npz, result.json")
+        result.save(out)
+        for name, plot in figures:
+            begin(name)
+            written.append(_save(plot(result), out / name))
+        if animate:
+            begin("trajectories.gif")
+            # animate_trajectories writes atomically itself: a temporary of a temporary would be
+            # named ..trajectories.gif.X.tmp.gif.Y.tmp.gif and outlive a killed run.
+            written.append(_animate(result, out / "trajectories.gif", frames, quiet))
     return written
 
 

@@ -280,7 +280,7 @@ def _extent(result, scenario, team_ids) -> tuple[float, float, float, float]:
 
 
 def animate_trajectories(
-    result, path, *, frames: int = 60, fps: int = 15, scenario=None, teams=None, dpi: int = 80
+    result, path, *, frames: int = 60, fps: int = 15, scenario=None, teams=None, dpi: int = 80, progress=None
 ) -> Path:
     """Write an animated GIF of the run: the map of :func:`plot_trajectories` growing in time.
 
@@ -298,6 +298,9 @@ def animate_trajectories(
     scenario, teams
         As in :func:`plot_trajectories`.
     dpi : int
+    progress : callable, optional
+        ``progress(done, total)`` after each frame and once more when the GIF is encoded
+        (``total`` = frames drawn + 1; the encoding after the last frame takes a while).
 
     Returns
     -------
@@ -318,9 +321,12 @@ def animate_trajectories(
     path = Path(path)
     if path.suffix.lower() != ".gif":
         raise ValueError(f"path must end in .gif, got {str(path)!r}")
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be callable as progress(done, total) or None, got {type(progress).__name__}")
     team_ids = _team_indices(result, teams)
     n = result.positions.shape[0]
     ks = np.unique(np.linspace(0, n - 1, min(int(frames), n)).round().astype(int))
+    report = progress if progress is not None else (lambda done, total: None)
     zoom = _extent(result, scenario, team_ids)
     dt = float(scenario.dt)
 
@@ -332,13 +338,15 @@ def animate_trajectories(
         with atomic_path(path) as tmp:
             writer = PillowWriter(fps=fps)
             with writer.saving(fig, str(tmp), dpi):
-                for k in ks:
+                for i, k in enumerate(ks):
                     ax.clear()
                     plot_trajectories(
                         result, ax, scenario=scenario, steps=int(k), teams=team_ids, show_ellipses=False, zoom=zoom
                     )
                     ax.set_title(f"t = {k * dt:.0f} s (step {k} of {n - 1})")
                     writer.grab_frame()
+                    report(i + 1, len(ks) + 1)
+            report(len(ks) + 1, len(ks) + 1)
     finally:
         plt.close(fig)
     return path

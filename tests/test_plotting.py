@@ -327,7 +327,7 @@ def test_plot_comparison(mixed):
     fig = plot_comparison({"seed 0": mixed, "seed 1": other})
     assert isinstance(fig, Figure)
     maps, area = fig.axes[:2], fig.axes[2]
-    assert [a.get_title() for a in maps] == ["seed 0", "seed 1"]
+    assert [a.get_title() for a in maps] == ["seed 0: myopic, seed 0", "seed 1: myopic, seed 1"]
     assert area.get_yscale() == "log" and len(area.get_lines()) == 4  # 2 runs x 2 teams
     # one ellipse magnification for both panels
     scales = {next(t.get_text() for t in a.get_legend().get_texts() if "ellipse" in t.get_text()) for a in maps if a.get_legend()}
@@ -394,3 +394,51 @@ def test_cumulative_fim_counts_only_the_uavs_that_measured():
     for team in range(2):
         F = cumulative_fim(result, team)
         assert np.pi / np.sqrt(np.linalg.det(F)) == pytest.approx(result.area_1sigma[-1, team], rel=1e-9)
+
+
+# --------------------------------------------------------------------------------------------
+# titles that say what was run; nothing to plot said so (issue 13, defect 16)
+
+
+def titles_of(fig: Figure) -> str:
+    texts = [a.get_title() for a in fig.axes]
+    if fig._suptitle is not None:
+        texts.append(fig._suptitle.get_text())
+    return " | ".join(texts)
+
+
+def test_every_figure_names_scenario_mode_and_seed(mixed, dynamic, tmp_path, monkeypatch):
+    from matplotlib.animation import PillowWriter
+
+    from planner.montecarlo import montecarlo
+    from planner.plotting import plot_montecarlo
+
+    horizon = simulate(mixed.scenario, steps=3, mode="horizon", horizon=3, seed=7)
+    for result in (mixed, horizon):
+        mode, seed = result.metadata["mode"], result.metadata["seed"]
+        for drawn in (plot_trajectories(result).figure, plot_metrics(result)[0].figure):
+            text = titles_of(drawn)
+            assert "fig1e_mixed" in text and mode in text and f"seed {seed}" in text, text
+    text = titles_of(plot_allocation(dynamic).figure)
+    assert "fig2_dynamic" in text and "myopic" in text and "seed 0" in text, text
+    text = titles_of(plot_comparison({"myopic": mixed, "horizon": horizon}))
+    assert "fig1e_mixed" in text and "myopic, seed 0" in text and "horizon, seed 7" in text, text
+    summary = montecarlo(mixed.scenario, runs=2, steps=2, seed=5, workers=1)
+    text = titles_of(plot_montecarlo(summary)[0].figure)
+    assert "fig1e_mixed" in text and "myopic" in text and "seed 5" in text and "2 runs" in text, text
+    frames = []
+    grab = PillowWriter.grab_frame
+    monkeypatch.setattr(PillowWriter, "grab_frame", lambda self, **kw: (frames.append(titles_of(self.fig)), grab(self, **kw)))
+    animate_trajectories(mixed, tmp_path / "a.gif", frames=2)
+    assert frames and all("fig1e_mixed" in t and "myopic" in t and "seed 0" in t for t in frames), frames
+
+
+@pytest.mark.parametrize("name", ["fig1e_mixed.toml", "fig2_dynamic.toml"])
+def test_a_run_of_zero_steps_says_there_is_nothing_to_plot(name):
+    result = simulate(load_scenario(SCENARIOS / name), steps=0)
+    axes = plot_metrics(result)
+    for a in axes:
+        assert not a.get_lines(), "a single time index draws no curve"
+        assert any("nothing to plot" in t.get_text() for t in a.texts), [t.get_text() for t in a.texts]
+    fig = plot_comparison({"myopic": result, "again": result})
+    assert any("nothing to plot" in t.get_text() for t in fig.axes[-1].texts)

@@ -10,7 +10,7 @@ from matplotlib.figure import Figure
 
 from .geometry import auto_ellipse_scale, cumulative_fim, error_ellipse
 from .maps import plot_trajectories
-from .style import MODE_LINESTYLES, _check_result, _dt, _indices, _positive, _scenario_of, _team_indices, _team_label, team_color
+from .style import MODE_LINESTYLES, _check_result, _dt, _indices, _label_figure, _nothing_to_plot, run_label, _positive, _scenario_of, _team_indices, _team_label, team_color
 
 
 def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None, steps=None) -> Figure:
@@ -63,7 +63,15 @@ def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None,
         plot_trajectories(
             r, map_axes[c], scenario=scenario, steps=steps, teams=teams, ellipse_scale=scale, legend=(c == n - 1)
         )
-        map_axes[c].set_title(name)
+        mode_seed = run_label(r, scenario).split(", ", 1)[1]  # "myopic, seed 0"
+        map_axes[c].set_title(mode_seed if name == r.metadata.get("mode") else f"{name}: {mode_seed}")
+    scenario_name = getattr(sc0, "name", "") or "unnamed scenario"
+    _label_figure(fig, f"{scenario_name}: {' against '.join(names)}")
+    area_title = r"error-ellipse area $\pi/\sqrt{\det \Phi}$ (cumulative FIM at the truth)"
+    if all(results[name].positions.shape[0] < 2 for name in names):
+        area_ax.set_title(area_title, fontsize="medium")
+        _nothing_to_plot(area_ax)
+        return fig
     for c, name in enumerate(names):
         r = results[name]
         t = np.arange(r.positions.shape[0]) * _dt(r)
@@ -79,7 +87,7 @@ def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None,
     area_ax.set_yscale("log")
     area_ax.set_xlabel("time (s)")
     area_ax.set_ylabel(r"$A_{1\sigma}$ (m$^2$)")
-    area_ax.set_title(r"error-ellipse area $\pi/\sqrt{\det \Phi}$ (cumulative FIM at the truth)", fontsize="medium")
+    area_ax.set_title(area_title, fontsize="medium")
     area_ax.grid(True, alpha=0.3)
     area_ax.legend(fontsize="small", loc="upper right", ncol=max(1, n))
     return fig

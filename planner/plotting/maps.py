@@ -28,6 +28,7 @@ from .style import (
     _indices,
     _map_axes,
     _scenario_of,
+    run_label,
     _superscript_power,
     _team_indices,
     _team_label,
@@ -261,6 +262,8 @@ def plot_trajectories(
             r"threat, radius $\kappa$",
         )
     m.finish(legend)
+    if not m.ax.get_title():
+        m.ax.set_title(run_label(result, scenario))
     return m.ax
 
 
@@ -329,6 +332,7 @@ def animate_trajectories(
     report = progress if progress is not None else (lambda done, total: None)
     zoom = _extent(result, scenario, team_ids)
     dt = float(scenario.dt)
+    label = run_label(result, scenario)
 
     fig = plt.figure(figsize=(7.6, 6.0))
     ax = fig.add_axes((0.09, 0.09, 0.6, 0.83))  # the legend goes right of the axes
@@ -343,7 +347,7 @@ def animate_trajectories(
                     plot_trajectories(
                         result, ax, scenario=scenario, steps=int(k), teams=team_ids, show_ellipses=False, zoom=zoom
                     )
-                    ax.set_title(f"t = {k * dt:.0f} s (step {k} of {n - 1})")
+                    ax.set_title(f"{label}\nt = {k * dt:.0f} s (step {k} of {n - 1})", fontsize="medium")
                     writer.grab_frame()
                     report(i + 1, len(ks) + 1)
             report(len(ks) + 1, len(ks) + 1)

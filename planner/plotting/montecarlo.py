@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 
-from .style import _check_axes, _positive, team_color
+from .style import _check_axes, _label_figure, _nothing_to_plot, _positive, team_color
 
 
 def plot_montecarlo(summary, axes=None):
@@ -30,6 +30,7 @@ def plot_montecarlo(summary, axes=None):
         )
     if axes is None:
         fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
+        _label_figure(fig, campaign_label(summary))
     axes = np.asarray(axes, dtype=object).ravel()
     for i, a in enumerate(axes):
         _check_axes(a, f"axes[{i}]")
@@ -57,6 +58,15 @@ def plot_montecarlo(summary, axes=None):
     axes[1].set_title(r"error-ellipse area $A_{1\sigma}$ (cumulative FIM at the truth)")
     return axes
 
+
+
+def campaign_label(summary) -> str:
+    """``"fig1a_sc_sc, myopic, 16 runs, seed 0"``: what a campaign's figure shows."""
+    scenario = getattr(summary, "scenario", None)
+    name = (getattr(scenario, "name", "") or "unnamed scenario") if scenario is not None else "unknown scenario"
+    seed = getattr(summary, "seed", None)
+    seed_text = f"seed {seed}" if seed is not None else f"seed entropy {getattr(summary, 'seed_entropy', '?')}"
+    return f"{name}, {summary.mode}, {summary.n_runs} runs, {seed_text}"
 
 
 def _team_label(summary, team: int) -> str:

@@ -9,7 +9,20 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Patch
 
-from .style import SENSOR_STYLE, _check_axes, _check_result, _dt, _positive, _team_indices, _team_label, _time_label, team_color
+from .style import (
+    SENSOR_STYLE,
+    _check_axes,
+    _check_result,
+    _dt,
+    _label_figure,
+    _nothing_to_plot,
+    _positive,
+    _team_indices,
+    _team_label,
+    _time_label,
+    run_label,
+    team_color,
+)
 
 
 def _switch_times(result, team: int) -> np.ndarray:
@@ -66,7 +79,8 @@ def plot_metrics(
     if isinstance(metrics, str) or not metrics or any(m not in METRICS for m in metrics):
         raise ValueError(f"metrics must be a non-empty sequence of {tuple(METRICS)}, got {metrics!r}")
     if axes is None:
-        _, axes = plt.subplots(len(metrics), 1, figsize=(8.0, 1.0 + 2.4 * len(metrics)), sharex=True, layout="constrained", squeeze=False)
+        fig, axes = plt.subplots(len(metrics), 1, figsize=(8.0, 1.0 + 2.4 * len(metrics)), sharex=True, layout="constrained", squeeze=False)
+        _label_figure(fig, run_label(result))
     axes = np.asarray(axes, dtype=object).ravel()
     if axes.size != len(metrics):
         raise ValueError(f"axes must hold {len(metrics)} Axes, one per metric {tuple(metrics)}, got {axes.size}")
@@ -79,6 +93,10 @@ def plot_metrics(
     t = np.arange(result.positions.shape[0]) * _dt(result)
     for a, metric in zip(axes, metrics):
         ylabel, title, field = METRICS[metric]
+        if t.size < 2:
+            a.set_title(title, fontsize="medium")
+            _nothing_to_plot(a)
+            continue
         for i in team_ids:
             color, label = team_color(i), _team_label(scenario, i)
             if metric == "squared_error":
@@ -125,7 +143,8 @@ def plot_allocation(result, ax: Axes | None = None, *, teams=None) -> Axes:
     team_ids = _team_indices(result, teams)
     if ax is None:
         n_rows = int(sum(np.sum(result.team_of_uav == i) for i in team_ids))
-        _, ax = plt.subplots(figsize=(9.0, 1.0 + 0.45 * n_rows), layout="constrained")
+        fig, ax = plt.subplots(figsize=(9.0, 1.0 + 0.45 * n_rows), layout="constrained")
+        _label_figure(fig, run_label(result))
     dt = _dt(result)
     n = result.sensors.shape[0]
     row, yticks, ylabels, kinds_used = 0, [], [], set()

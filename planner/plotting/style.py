@@ -69,6 +69,31 @@ def _scenario_of(result, scenario):
     return scenario
 
 
+def run_label(result, scenario=None) -> str:
+    """``"fig1a_sc_sc, myopic, seed 0"``: the scenario, mode and seed of a run, for titles."""
+    scenario = result.scenario if scenario is None else scenario
+    name = (getattr(scenario, "name", "") or "unnamed scenario") if scenario is not None else "unknown scenario"
+    metadata = result.metadata if isinstance(result.metadata, dict) else {}
+    seed = metadata.get("seed")
+    seed_text = f"seed {seed}" if seed is not None else "seeded by a SeedSequence"
+    return f"{name}, {metadata.get('mode', 'unknown mode')}, {seed_text}"
+
+
+def _label_figure(fig, label: str) -> None:
+    """A figure-wide title, for figures a plotting function made itself."""
+    fig.suptitle(label, fontsize="medium")
+
+
+NOTHING_TO_PLOT = "nothing to plot: a run of 0 steps has one time index, no curve over time"
+
+
+def _nothing_to_plot(ax: Axes, text: str = NOTHING_TO_PLOT) -> None:
+    """Say so on ``ax`` instead of drawing an empty frame with a meaningless axis."""
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.35", wrap=True)
+
+
 def _team_label(scenario, team: int) -> str:
     name = getattr(scenario.teams[team], "name", "") if scenario is not None else ""
     return name or f"team {team + 1}"

@@ -4,7 +4,8 @@ Runs the paper's myopic steering and the receding-horizon planner (IPOPT, H = 20
 spanning 80 s) on Fig. 1(a), (d), (e) and the dynamic-allocation scenario of Fig. 2, with the
 same measurement-noise seed, and prints per team: the time for ``A_1sigma`` to fall below a
 target (1e-3 m^2 by default), the final RMSE, the mean log det of the information, the
-closest approach to a threat and to any other UAV, and the median and maximum planning time.
+closest approach to a threat and to any other UAV; and per mode the median planning time,
+the first call (which builds the horizon NLP), the longest later call and IPOPT's own time.
 Writes ``compare_<scenario>.png`` per scenario: the trajectories side by side and
 ``A_1sigma`` over time for both modes; and each run's ``result.npz``/``result.json`` in
 ``<scenario>/<mode>/``.
@@ -21,7 +22,7 @@ import time
 from pathlib import Path
 
 from planner import load_scenario, simulate
-from planner.studies.comparison import DEFAULT_TARGET_AREA, compare_results, format_table
+from planner.studies.comparison import DEFAULT_TARGET_AREA, compare_results, format_table, planning_times
 from planner.plotting import plot_comparison, save_figure
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
@@ -41,7 +42,7 @@ def compare(name: str, steps: int, seed: int, horizon: int, target_area: float, 
     rows = compare_results(results, target_area)
     names = [team.name or f"team {i + 1}" for i, team in enumerate(scenario.teams)]
     print(f"\n{name} (seed {seed}, {steps} steps)")
-    print(format_table(rows, names, target_area))
+    print(format_table(rows, names, target_area, planning=planning_times(results)))
     print()
     save_figure(plot_comparison(results), out_dir / f"compare_{name}.png")
     return rows

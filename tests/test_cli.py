@@ -6,6 +6,7 @@ import contextlib
 import csv
 import io
 import json
+import math
 import os
 import shutil
 import signal
@@ -514,9 +515,20 @@ def test_compare(tmp_path):
     header = next(line for line in proc.stdout.splitlines() if "myopic" in line and "horizon" in line)
     assert header.split()[-2:] == ["myopic", "horizon"]
     assert "final RMSE" in proc.stdout and "time to A_1sigma" in proc.stdout and "fallback steps" in proc.stdout
+    # One planning call plans both teams: its times come once, not under each team (issue 13, defect 16),
+    # with the first call (its set-up) apart from the later ones and from IPOPT's own, limited, time.
+    teams, run = proc.stdout.split("all teams (one planning call a step)")
+    assert "planning" not in teams and run.count("median planning time") == 1
+    assert "first planning call" in run and "later steps" in run and "max IPOPT time [ms] (IPOPT's limit: 500)" in run
     assert_real_png(tmp_path / "comparison.png", min_size=(600, 300))
     myopic, horizon = SimulationResult.load(tmp_path / "myopic"), SimulationResult.load(tmp_path / "horizon")
     assert myopic.metadata["mode"] == "myopic" and horizon.metadata["mode"] == "horizon"
+    from planner.studies import planning_times
+
+    times = planning_times({"myopic": myopic, "horizon": horizon})
+    assert times["horizon"].first_ms == horizon.planning_time[0] * 1e3
+    assert times["horizon"].max_after_first_ms == horizon.planning_time[1:].max() * 1e3
+    assert times["horizon"].max_solver_ms == horizon.solver_time.max() * 1e3 and math.isnan(times["myopic"].max_solver_ms)
     assert myopic.steps == horizon.steps == 8
     assert_same_arrays(simulate(load_scenario(FIG1A), steps=8), myopic)
 

@@ -51,8 +51,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from ..results import result_summary
-    from ..studies.comparison import compare_results, format_table
+    from ..studies.comparison import compare_results, format_table, planning_times
 
     scenario = _load_scenario(args.scenario)
     out = _check_out(Path(args.out) if args.out else _default_out(args.scenario, "-compare"), ("comparison.png",))
@@ -69,13 +68,11 @@ def cmd_compare(args) -> int:
         begin("comparison.png")
         figure = _save(plotting.plot_comparison(results), out / "comparison.png")
     rows = compare_results(results, args.target_area)
-    summaries = {mode: result_summary(r) for mode, r in results.items()}
     print(f"{Path(args.scenario).name}: {args.steps} steps, seed {args.seed}, horizon H = {args.horizon}")
-    table = format_table(rows, _team_names(scenario), args.target_area)
-    width = len(table.splitlines()[0]) - 24
+    table = format_table(rows, _team_names(scenario), args.target_area, planning=planning_times(results))
+    width = len(table.splitlines()[0]) - 12 * len(results)
     print(table)
-    print(f"{'fallback steps':{width}}" + "".join(f"{s['fallback_steps']:>12}" for s in summaries.values()))
-    print(f"{'wall time [s]':{width}}" + "".join(f"{_fmt(r.metadata.get('wall_time'), digits=3):>12}" for r in results.values()))
+    print(f"  {'wall time [s]':{width - 2}}" + "".join(f"{_fmt(r.metadata.get('wall_time'), digits=3):>12}" for r in results.values()))
     _print(args, f"wrote {figure}, {out / 'myopic'}/result.*, {out / 'horizon'}/result.*")
     return 0
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..results import result_summary
+from ..steering.horizon_nlp import DEFAULT_IPOPT
 
 DEFAULT_TARGET_AREA = 1e-3
 """m^2: the ``A_1sigma`` target of comparisons and Monte Carlo campaigns (``--target-area``).
@@ -35,8 +36,68 @@ def mean_log_det(result) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class PlanningTimes:
+    """How long one mode's planning took, per step, all teams together (ms).
+
+    One planning call plans every team, so these are figures of the run, not of a team. IPOPT's
+    ``max_wall_time`` (0.5 s by default, :data:`IPOPT_LIMIT_MS`) bounds only IPOPT's own time,
+    :attr:`max_solver_ms` (a solve that reaches it falls back to the myopic step); a planning
+    call also builds the NLP's parameters, evaluates the start and checks the plan, and the
+    first call of a run builds the NLP itself (0.25-1.5 s), so :attr:`first_ms` can exceed the
+    limit without any fallback. :attr:`max_after_first_ms` is the longest of the later calls.
+    """
+
+    mode: str
+    median_ms: float
+    first_ms: float
+    max_after_first_ms: float
+    max_solver_ms: float
+    fallback_steps: int
+
+
+IPOPT_LIMIT_MS = 1e3 * DEFAULT_IPOPT["max_wall_time"]
+"""IPOPT's default wall-time limit of a horizon solve, ms: what bounds :attr:`PlanningTimes.max_solver_ms`."""
+
+
+def planning_times(results: dict) -> dict[str, PlanningTimes]:
+    """:class:`PlanningTimes` of every result, keyed like ``results``."""
+    out = {}
+    for mode, result in _checked(results).items():
+        planning = np.asarray(result.planning_time, dtype=float) * 1e3
+        solver = np.asarray(result.solver_time, dtype=float) * 1e3
+        horizon = result.metadata.get("mode") == "horizon"
+        out[mode] = PlanningTimes(
+            mode=mode,
+            median_ms=float(np.median(planning)) if planning.size else math.nan,
+            first_ms=float(planning[0]) if planning.size else math.nan,
+            max_after_first_ms=float(planning[1:].max()) if planning.size > 1 else math.nan,
+            max_solver_ms=float(solver.max()) if (solver.size and horizon) else math.nan,
+            fallback_steps=int(np.count_nonzero(result.fallback)),
+        )
+    return out
+
+
+def _checked(results):
+    from collections.abc import Mapping
+
+    from ..results import SimulationResult
+
+    if not isinstance(results, Mapping):
+        raise TypeError(f"results must be a dict of mode -> SimulationResult, got {type(results).__name__}")
+    for key, value in results.items():
+        if not isinstance(value, SimulationResult):
+            raise TypeError(f"results[{key!r}] must be a planner.SimulationResult, got {type(value).__name__}")
+    return results
+
+
+@dataclass(frozen=True)
 class TeamComparison:
-    """Figures of merit of one team in one mode."""
+    """Figures of merit of one team in one mode.
+
+    ``median_planning_ms`` and ``max_planning_ms`` are of the planning call of all teams, the
+    same for every team of a mode (kept for scripts that read them; :func:`planning_times`
+    tells them apart, with the first call and IPOPT's own time).
+    """
 
     team: int
     mode: str
@@ -52,15 +113,7 @@ class TeamComparison:
 
 def compare_results(results: dict, target_area: float = DEFAULT_TARGET_AREA) -> list[TeamComparison]:
     """Per-team figures of merit of results keyed by mode (each from the same scenario and seed)."""
-    from collections.abc import Mapping
-
-    from ..results import SimulationResult
-
-    if not isinstance(results, Mapping):
-        raise TypeError(f"results must be a dict of mode -> SimulationResult, got {type(results).__name__}")
-    for key, value in results.items():
-        if not isinstance(value, SimulationResult):
-            raise TypeError(f"results[{key!r}] must be a planner.SimulationResult, got {type(value).__name__}")
+    _checked(results)
     rows = []
     for mode, result in results.items():
         summary = result_summary(result)
@@ -96,8 +149,15 @@ def compare_results(results: dict, target_area: float = DEFAULT_TARGET_AREA) -> 
     return rows
 
 
-def format_table(rows: list[TeamComparison], team_names=None, target_area: float = DEFAULT_TARGET_AREA) -> str:
-    """The comparison as a plain-text table, one block per team, one column per mode."""
+def format_table(
+    rows: list[TeamComparison], team_names=None, target_area: float = DEFAULT_TARGET_AREA, planning: dict | None = None
+) -> str:
+    """The comparison as a plain-text table: one block per team, one column per mode.
+
+    The planning times are the run's, not a team's (one call plans every team): they come
+    once, in a last block "all teams", from ``planning`` (:func:`planning_times`) or, without
+    it, from the rows.
+    """
     modes = list(dict.fromkeys(r.mode for r in rows))
     teams = sorted({r.team for r in rows})
     fields = (
@@ -107,18 +167,34 @@ def format_table(rows: list[TeamComparison], team_names=None, target_area: float
         ("mean log det of information", "mean_log_det", "{:.3f}"),
         ("min distance to threats [m]", "min_distance_to_threats_m", "{:.0f}"),
         ("min distance to other UAVs [m]", "min_distance_to_other_uavs_m", "{:.1f}"),
-        ("median planning time [ms]", "median_planning_ms", "{:.3g}"),
-        ("max planning time [ms]", "max_planning_ms", "{:.3g}"),
     )
-    width = max(len(f[0]) for f in fields) + 2
+    if planning is not None:
+        run_fields = (
+            ("median planning time [ms]", "median_ms", "{:.3g}"),
+            ("first planning call [ms] (with its set-up)", "first_ms", "{:.3g}"),
+            ("max planning time, later steps [ms]", "max_after_first_ms", "{:.3g}"),
+            (f"max IPOPT time [ms] (IPOPT's limit: {IPOPT_LIMIT_MS:g})", "max_solver_ms", "{:.3g}"),
+            ("fallback steps", "fallback_steps", "{:d}"),
+        )
+        by_mode = {m: planning[m] for m in modes}
+    else:
+        run_fields = (("median planning time [ms]", "median_planning_ms", "{:.3g}"), ("max planning time [ms]", "max_planning_ms", "{:.3g}"))
+        by_mode = {m: next(r for r in rows if r.mode == m) for m in modes}
+    width = max(len(f[0]) for f in fields + run_fields) + 2
+
+    def cell(value, fmt, attr) -> str:
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{'never' if attr == 'time_to_target_s' else '-':>12}"
+        return f"{fmt.format(value):>12}"
+
     lines = []
     for t in teams:
         name = team_names[t] if team_names else f"team {t + 1}"
         lines.append(f"{name:{width}}" + "".join(f"{m:>12}" for m in modes))
         for label, attr, fmt in fields:
-            cells = []
-            for m in modes:
-                value = next(getattr(r, attr) for r in rows if r.team == t and r.mode == m)
-                cells.append(f"{fmt.format(value):>12}" if math.isfinite(value) else f"{'never' if attr == 'time_to_target_s' else '-':>12}")
+            cells = [cell(next(getattr(r, attr) for r in rows if r.team == t and r.mode == m), fmt, attr) for m in modes]
             lines.append(f"  {label:{width - 2}}" + "".join(cells))
+    lines.append(f"{'all teams (one planning call a step)':{width}}" + "".join(f"{m:>12}" for m in modes))
+    for label, attr, fmt in run_fields:
+        lines.append(f"  {label:{width - 2}}" + "".join(cell(getattr(by_mode[m], attr), fmt, attr) for m in modes))
     return "\n".join(lines)

@@ -1,7 +1,7 @@
 """Plain-numpy reference of the paper's myopic step (eqs. 5-8, 19), for the benchmarks.
 
 Nothing here uses CasADi or the project's models: the hybrid FIM comes from the closed
-forms of ``/work/shared/paper/NOTES.md`` (w_j = 1/var_j, var_j = sigma^2 r_j^gamma):
+forms of ``docs/paper-notes.md`` (w_j = 1/var_j, var_j = sigma^2 r_j^gamma):
 
 * AOA   ``Phi_A  = sum_j w_j g_j g_j^T``, ``g_j = [-sin theta_j, cos theta_j] / r_j``
 * TDOA  ``Phi_TD = sum_j w_j (u_j - ubar)(u_j - ubar)^T``, ``ubar = sum w_j u_j / sum w_j``

@@ -75,4 +75,13 @@ def test_recorded_montecarlo_summary_is_reproduced():
     # numbers them from 1. The mapping is mechanical: recorded "team{i}" is "team{i + 1}" now.
     want = dict(doc["summary"])
     want["final"] = {f"team{int(key[len('team'):]) + 1}": value for key, value in want["final"].items()}
-    assert got == want
+    # Every recorded number is reproduced exactly; keys added since (the CRLB against the
+    # Monte Carlo MSE, issue 13) are new figures, not changes, and are left out here.
+    assert _recorded_part(got, want) == want
+
+
+def _recorded_part(got, want):
+    """``got`` restricted, at every level of nesting, to the keys ``want`` has."""
+    if isinstance(want, dict) and isinstance(got, dict):
+        return {key: _recorded_part(got[key], value) for key, value in want.items() if key in got}
+    return got

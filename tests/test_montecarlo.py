@@ -154,6 +154,84 @@ def test_argument_checks(scenario):
             montecarlo(scenario, **kwargs)
 
 
+# ---- Monte Carlo against the bound: MSE / tr CRLB with its confidence band
+
+
+def _synthetic_campaign(rng, runs: int, steps: int, scale: float):
+    """Errors drawn as N(0, scale * C_i) for anisotropic CRLBs C_i that differ between runs."""
+    lam = np.stack([rng.uniform(0.5, 4.0, (runs, steps)), rng.uniform(0.01, 0.5, (runs, steps))], axis=-1)  # eigenvalues
+    angle = rng.uniform(0, np.pi, (runs, steps))
+    u = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    v = np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
+    z = rng.standard_normal((runs, steps, 2))
+    e = np.sqrt(scale) * (np.sqrt(lam[..., :1]) * z[..., :1] * u + np.sqrt(lam[..., 1:]) * z[..., 1:] * v)
+    squared = np.sum(e**2, axis=-1)[..., None]
+    trace = lam.sum(axis=-1)[..., None]
+    area = (np.pi * np.sqrt(lam.prod(axis=-1)))[..., None]  # pi sqrt(det CRLB)
+    return squared, trace, area
+
+
+@pytest.mark.parametrize("runs", [5, 40])
+@pytest.mark.parametrize("scale", [1.0, 2.5])
+def test_the_bound_ratio_band_covers_the_true_ratio_95_percent_of_the_time(runs, scale):
+    from planner.studies.campaign_summary import bound_ratio
+
+    rng = np.random.default_rng(runs)
+    squared, trace, area = _synthetic_campaign(rng, runs, 4000, scale)  # 4000 independent campaigns side by side
+    band = bound_ratio(squared, trace, area, confidence=0.95)
+    covered = (band.low <= scale) & (scale <= band.high)
+    assert 0.935 <= covered.mean() <= 0.965, covered.mean()
+    assert abs(np.mean(band.ratio) / scale - 1) < 0.02  # the ratio of means estimates the scale
+    assert np.all(band.dof > 0) and np.all(band.dof <= 2 * runs + 1e-9)
+    # nu = 2R for circular ellipses (equal eigenvalues): the classic chi-square interval on 2R dof
+    circle = bound_ratio(squared[:, :3], np.full((runs, 3, 1), 2.0), np.full((runs, 3, 1), np.pi), confidence=0.95)
+    np.testing.assert_allclose(circle.dof, 2 * runs)
+
+
+def test_the_bound_ratio_is_undefined_where_a_run_has_no_information():
+    from planner.studies.campaign_summary import bound_ratio
+
+    squared = np.ones((3, 2, 1))
+    trace = np.array([[1.0, np.inf], [1.0, 1.0], [1.0, 1.0]])[..., None]
+    area = np.full((3, 2, 1), 1.0)
+    band = bound_ratio(squared, trace, area)
+    assert np.isfinite(band.ratio[0, 0]) and np.isnan(band.ratio[1, 0]) and np.isnan(band.low[1, 0])
+
+
+def test_an_efficient_campaign_has_mse_near_the_crlb_and_its_band_covers_1(tmp_path):
+    """High SNR AOA team: the MLE reaches the bound, so MSE / mean tr CRLB ~ 1 over 100 runs."""
+    from helpers import close_scenario
+
+    summary = montecarlo(close_scenario(("AOA", "AOA", "AOA")), runs=100, steps=40, seed=1, workers=1, out_dir=tmp_path)
+    band = summary.mse_over_crlb
+    mse = np.mean(summary.run_rmse**2, axis=0)
+    np.testing.assert_allclose(summary.crlb_trace.mean, np.mean(summary.run_crlb_trace, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(band.ratio, mse / summary.crlb_trace.mean, rtol=1e-10)
+    later = slice(5, None)
+    assert np.all((0.7 < band.ratio[later]) & (band.ratio[later] < 1.4)), band.ratio[later, 0]
+    assert band.low[-1, 0] <= 1.0 <= band.high[-1, 0], (band.low[-1], band.high[-1])
+    assert np.mean((band.low[later] <= 1.0) & (1.0 <= band.high[later])) > 0.8
+    # summary.json, runs.csv and the figure carry it
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    final = doc["final"]["team1"]
+    assert final["mse_over_crlb"]["ratio"] == pytest.approx(band.ratio[-1, 0])
+    assert final["mse_over_crlb"]["low"] <= 1.0 <= final["mse_over_crlb"]["high"] and final["mse_over_crlb"]["confidence"] == 0.95
+    assert final["final_crlb_trace_m2"]["mean"] == pytest.approx(summary.crlb_trace.mean[-1, 0])
+    series = doc["series"]
+    assert len(series["crlb_trace_m2"]["mean"]) == 41 and len(series["mse_over_crlb"]["ratio"]) == 41
+    assert "chi-square" in series["mse_over_crlb"]["method"]
+    header = (tmp_path / "runs.csv").read_text().splitlines()[0].split(",")
+    assert "team1_final_crlb_trace_m2" in header and "team1_final_squared_error_over_crlb" in header
+    row = summary.table[7]
+    assert row["team1_final_squared_error_over_crlb"] == pytest.approx(summary.run_rmse[7, -1, 0] ** 2 / summary.run_crlb_trace[7, -1, 0])
+    from planner.plotting import plot_montecarlo
+
+    axes = plot_montecarlo(summary)
+    assert len(axes) == 3 and "CRLB" in axes[2].get_title()
+    ratio_line = next(line for line in axes[2].get_lines() if "MSE" in line.get_label())
+    np.testing.assert_allclose(ratio_line.get_ydata(), band.ratio[:, 0])
+
+
 @pytest.mark.slow
 def test_dask_local_cluster_gives_identical_numbers(serial, scenario, tmp_path):
     distributed = pytest.importorskip("distributed")

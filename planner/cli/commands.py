@@ -129,11 +129,12 @@ def cmd_montecarlo(args) -> int:
     final = summary.to_dict()["final"]
     for i, name in enumerate(_team_names(scenario)):
         team = final[f"team{i + 1}"]
-        e, a = team["final_rmse_m"], team["final_area_1sigma_m2"]
+        e, a, bound = team["final_rmse_m"], team["final_area_1sigma_m2"], team["mse_over_crlb"]
         lines.append(
             f"  {name}: final error median {_fmt(e['median'], 'm')} (5-95 %: {_fmt(e['p5'])}-{_fmt(e['p95'])}), "
-            f"A_1sigma median {_fmt(a['median'], 'm^2')}; {team['runs_reaching_target']}/{summary.n_runs} runs "
-            f"reached A_1sigma <= {_fmt(args.target_area, 'm^2')}"
+            f"A_1sigma median {_fmt(a['median'], 'm^2')}; MSE / mean tr CRLB {_fmt(bound['ratio'], digits=3)} "
+            f"({100 * bound['confidence']:.0f} %: {_fmt(bound['low'], digits=3)}-{_fmt(bound['high'], digits=3)}); "
+            f"{team['runs_reaching_target']}/{summary.n_runs} runs reached A_1sigma <= {_fmt(args.target_area, 'm^2')}"
         )
     lines.append(f"wrote {out}/: runs/, runs.csv, summary.json, montecarlo.png")
     _print(args, *lines)

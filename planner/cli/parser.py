@@ -60,7 +60,9 @@ run i uses child i of numpy.random.SeedSequence(SEED): the numbers do not depend
 workers or the backend. Every finished run is saved at once in DIR/runs/; running the same
 command again resumes an interrupted campaign (and refuses a directory holding a different
 one). Writes DIR/runs.csv (one row per run), DIR/summary.json (mean, median, 5th and 95th
-percentile of the error and of A_1sigma over time, per team) and DIR/montecarlo.png.
+percentile of the error, of A_1sigma and of the CRLB trace over time, per team, and the
+Monte Carlo MSE over the mean CRLB trace with its 95 % chi-square band) and
+DIR/montecarlo.png.
 
 examples:
   {PROG} montecarlo examples/scenarios/fig1a_sc_sc.toml --runs 32 --workers 4 --out out/mc

@@ -30,6 +30,82 @@ class SeriesStats:
 
 
 @dataclass(frozen=True, eq=False)
+class BoundRatio:
+    """The Monte Carlo MSE over the mean CRLB trace, with its confidence band; arrays ``(steps+1, N)``.
+
+    ``ratio = mean_i ||e_i||^2 / mean_i tr CRLB_i`` over the R runs ``i`` (the CRLB of each run
+    is the inverse of the information it gathered at the true emitter). An efficient estimator
+    gives 1; above 1 it falls short of the bound. ``low`` and ``high`` are the chi-square
+    confidence interval of the ratio: if each run's error is ``N(0, c CRLB_i)``, the sum of
+    squared errors is ``c`` times a weighted sum of 2R chi-square(1) variables (weights: the
+    eigenvalues of the CRLBs), which Satterthwaite's approximation makes ``c g chi2(nu)`` with
+    ``nu = (sum lambda)^2 / sum lambda^2`` (``dof``; 2R for circular error ellipses) and
+    ``g nu = sum lambda``; so ``c`` lies in ``[ratio nu / chi2_{nu, (1+conf)/2},
+    ratio nu / chi2_{nu, (1-conf)/2}]``. NaN where a run has no information yet.
+    """
+
+    ratio: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    dof: np.ndarray
+    confidence: float
+
+    METHOD = (
+        "ratio = mean over runs of ||e||^2 / mean over runs of tr CRLB; band: chi-square interval for c in "
+        "e_i ~ N(0, c CRLB_i), Satterthwaite dof nu = (sum lambda)^2 / sum lambda^2 over the eigenvalues of the runs' "
+        "CRLBs: [ratio nu / chi2_nu((1+conf)/2), ratio nu / chi2_nu((1-conf)/2)]"
+    )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "confidence": self.confidence,
+            "method": self.METHOD,
+            "ratio": _json_series(self.ratio),
+            "low": _json_series(self.low),
+            "high": _json_series(self.high),
+            "dof": _json_series(self.dof),
+        }
+
+    def at(self, k: int, team: int) -> dict[str, float | None]:
+        """The values at time index ``k`` for one team (JSON-able)."""
+        values = {name: _finite_float(getattr(self, name)[k, team]) for name in ("ratio", "low", "high", "dof")}
+        return dict(values, confidence=self.confidence)
+
+
+def bound_ratio(squared_error, crlb_trace, area_1sigma, confidence: float = 0.95) -> BoundRatio:
+    """:class:`BoundRatio` of R runs' ``(R, ...)`` squared errors, CRLB traces and ``A_1sigma``.
+
+    ``A_1sigma = pi sqrt(det CRLB)`` gives each CRLB's determinant, and with its trace its two
+    eigenvalues, which set the band's degrees of freedom.
+    """
+    from scipy.stats import chi2
+
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    squared = np.asarray(squared_error, dtype=float)
+    trace = np.asarray(crlb_trace, dtype=float)
+    det = (np.asarray(area_1sigma, dtype=float) / math.pi) ** 2
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        known = np.all(np.isfinite(trace) & (trace > 0) & np.isfinite(det) & np.isfinite(squared), axis=0)
+        # sum of squared eigenvalues of each CRLB: tr^2 - 2 det, never below tr^2 / 2 (equal eigenvalues)
+        lam2 = np.maximum(trace**2 - 2.0 * det, 0.5 * trace**2)
+        total = np.sum(trace, axis=0)
+        ratio = np.sum(squared, axis=0) / total
+        dof = total**2 / np.sum(lam2, axis=0)
+        dof = np.where(known, dof, 1.0)
+        low = ratio * dof / chi2.ppf(0.5 + 0.5 * confidence, dof)
+        high = ratio * dof / chi2.ppf(0.5 - 0.5 * confidence, dof)
+    nan = np.full(known.shape, np.nan)
+    return BoundRatio(
+        ratio=np.where(known, ratio, nan),
+        low=np.where(known, low, nan),
+        high=np.where(known, high, nan),
+        dof=np.where(known, dof, nan),
+        confidence=float(confidence),
+    )
+
+
+@dataclass(frozen=True, eq=False)
 class MonteCarloSummary:
     """What a campaign produced.
 
@@ -41,7 +117,9 @@ class MonteCarloSummary:
         people number teams; team ``n`` is index ``n - 1`` of the arrays)
         ``team{n}_final_rmse_m``, ``team{n}_final_area_1sigma_m2``,
         ``team{n}_time_to_target_s`` (first time ``A_1sigma <= target_area``; ``nan`` if
-        never), and ``fallback_steps``, ``estimator_failures``, ``wall_time_s``.
+        never), ``team{n}_final_crlb_trace_m2`` and ``team{n}_final_squared_error_over_crlb``
+        (the run's final ``||e||^2 / tr CRLB``), and ``fallback_steps``,
+        ``estimator_failures``, ``wall_time_s``.
     time : (steps+1,) ndarray, s
     rmse, area_1sigma : SeriesStats
         Mean, median, 5th and 95th percentile over runs of each run's estimation error
@@ -50,6 +128,13 @@ class MonteCarloSummary:
         ``sqrt`` of the mean over runs of the squared error: the Monte Carlo RMSE.
     run_rmse, run_area_1sigma : (R, steps+1, N) ndarray
         The per-run series the statistics come from.
+    crlb_trace : SeriesStats
+        Mean (the bound the Monte Carlo MSE is held against), median, 5th and 95th percentile
+        over runs of each run's CRLB trace (m^2).
+    run_crlb_trace : (R, steps+1, N) ndarray
+    mse_over_crlb : BoundRatio
+        Monte Carlo MSE over the mean CRLB trace, per team and time, with its 95 %
+        chi-square band: about 1 for an efficient estimator.
     runs : tuple of SimulationResult
         The runs themselves (empty with ``keep_runs=False``).
     """
@@ -70,6 +155,9 @@ class MonteCarloSummary:
     rmse_ensemble: np.ndarray
     run_rmse: np.ndarray
     run_area_1sigma: np.ndarray
+    crlb_trace: SeriesStats
+    run_crlb_trace: np.ndarray
+    mse_over_crlb: BoundRatio
     runs: tuple = ()
     resumed: int = 0
     wall_time: float = 0.0
@@ -93,12 +181,16 @@ class MonteCarloSummary:
             rows_rmse = np.array([row[f"{key}_final_rmse_m"] for row in self.table], dtype=float)
             rows_area = np.array([row[f"{key}_final_area_1sigma_m2"] for row in self.table], dtype=float)
             rows_time = np.array([row[f"{key}_time_to_target_s"] for row in self.table], dtype=float)
+            rows_crlb = np.array([row[f"{key}_final_crlb_trace_m2"] for row in self.table], dtype=float)
             final[key] = {
                 "name": self.team_names[t] if t < len(self.team_names) else "",
                 "final_rmse_m": _stats_dict(rows_rmse),
                 "final_area_1sigma_m2": _stats_dict(rows_area),
                 "time_to_target_s": _stats_dict(rows_time[np.isfinite(rows_time)]),
                 "runs_reaching_target": int(np.count_nonzero(np.isfinite(rows_time))),
+                "final_crlb_trace_m2": _stats_dict(rows_crlb),
+                "final_mse_m2": _finite_float(np.mean(rows_rmse**2)) if rows_rmse.size else None,
+                "mse_over_crlb": self.mse_over_crlb.at(-1, t),
             }
         return {
             "format": "uavplan-montecarlo-summary",
@@ -123,6 +215,9 @@ class MonteCarloSummary:
                 "rmse_m": self.rmse.to_dict(),
                 "area_1sigma_m2": self.area_1sigma.to_dict(),
                 "rmse_ensemble_m": _json_series(self.rmse_ensemble),
+                "crlb_trace_m2": self.crlb_trace.to_dict(),
+                "mse_m2": _json_series(self.rmse_ensemble**2),
+                "mse_over_crlb": self.mse_over_crlb.to_dict(),
             },
         }
 
@@ -147,6 +242,11 @@ def _csv_value(value):
     if isinstance(value, float):
         return repr(value)  # shortest round-tripping text
     return value
+
+
+def _finite_float(value) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
 
 
 def _json_series(arr) -> list:
@@ -198,6 +298,10 @@ def _row(result: SimulationResult, run: int, dt: float, target_area: float) -> d
         row[f"{key}_final_rmse_m"] = float(rmse[t])
         row[f"{key}_final_area_1sigma_m2"] = float(area[t])
         row[f"{key}_time_to_target_s"] = float(below[0] * dt) if below.size else math.nan
+        crlb = float(result.crlb_trace[-1, t])
+        row[f"{key}_final_crlb_trace_m2"] = crlb
+        with np.errstate(invalid="ignore", divide="ignore"):
+            row[f"{key}_final_squared_error_over_crlb"] = float(result.squared_error[-1, t] / crlb) if math.isfinite(crlb) and crlb > 0 else math.nan
     row["fallback_steps"] = int(np.count_nonzero(result.fallback))
     row["estimator_failures"] = int(np.count_nonzero(~result.estimator_success))
     row["wall_time_s"] = float(md.get("wall_time", math.nan))
@@ -213,6 +317,7 @@ def _light(result: SimulationResult):
         rmse=result.rmse,
         area_1sigma=result.area_1sigma,
         squared_error=result.squared_error,
+        crlb_trace=result.crlb_trace,
         fallback=result.fallback,
         estimator_success=result.estimator_success,
         metadata=result.metadata,
@@ -224,6 +329,7 @@ def _summarise(ordered, scenario, mode, steps, seed, seq, horizon, gradient, tar
     run_rmse = np.stack([r.rmse for r in ordered])
     run_area = np.stack([r.area_1sigma for r in ordered])
     run_sq = np.stack([r.squared_error for r in ordered])
+    run_crlb = np.stack([r.crlb_trace for r in ordered])
     table = tuple(_row(r, i, scenario.dt, target_area) for i, r in enumerate(ordered))
     return MonteCarloSummary(
         scenario=scenario,
@@ -242,6 +348,9 @@ def _summarise(ordered, scenario, mode, steps, seed, seq, horizon, gradient, tar
         rmse_ensemble=np.sqrt(np.mean(run_sq, axis=0)),
         run_rmse=run_rmse,
         run_area_1sigma=run_area,
+        crlb_trace=_series_stats(run_crlb),
+        run_crlb_trace=run_crlb,
+        mse_over_crlb=bound_ratio(run_sq, run_crlb, run_area),
         runs=tuple(ordered) if keep_runs else (),
         resumed=resumed,
         wall_time=wall,

@@ -12,17 +12,19 @@ The layers, each importing only those before it::
 import sys
 
 from . import _legacy
-from .allocation import TABLE_I, allocate, permissible_combinations
+from .allocation import TABLE_I, NoPermissibleCombination, allocate, permissible_combinations
 from .closed_loop import simulate
 from .estimation import LOSSES, EmitterEstimate, HybridMLE, fisher_information, hybrid_mle
 from .results import SimulationResult
-from .scenario import Scenario, ScenarioError, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
+from .scenario import NoFlyZone, Scenario, ScenarioError, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
 from .steering import HorizonPlan, MyopicPlan, MyopicPlanner, RecedingHorizonPlanner
+from .steering.safety import SafetyLayer
 from .studies import MonteCarloSummary, montecarlo
 
 __all__ = [
     "Team",
     "Threat",
+    "NoFlyZone",
     "Scenario",
     "ScenarioError",
     "load_scenario",
@@ -32,6 +34,7 @@ __all__ = [
     "simulate",
     "SimulationResult",
     "allocate",
+    "NoPermissibleCombination",
     "permissible_combinations",
     "TABLE_I",
     "hybrid_mle",
@@ -43,6 +46,7 @@ __all__ = [
     "MyopicPlan",
     "RecedingHorizonPlanner",
     "HorizonPlan",
+    "SafetyLayer",
     "montecarlo",
     "MonteCarloSummary",
 ]

@@ -419,6 +419,10 @@ def test_every_figure_names_scenario_mode_and_seed(mixed, dynamic, tmp_path, mon
         for drawn in (plot_trajectories(result).figure, plot_metrics(result)[0].figure):
             text = titles_of(drawn)
             assert "fig1e_mixed" in text and mode in text and f"seed {seed}" in text, text
+    from planner.plotting import plot_safety
+
+    text = titles_of(plot_safety(mixed)[0].figure)
+    assert "fig1e_mixed" in text and "myopic" in text and "seed 0" in text, text
     text = titles_of(plot_allocation(dynamic).figure)
     assert "fig2_dynamic" in text and "myopic" in text and "seed 0" in text, text
     text = titles_of(plot_comparison({"myopic": mixed, "horizon": horizon}))

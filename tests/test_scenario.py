@@ -321,7 +321,7 @@ def examples() -> dict[str, Scenario]:
 
 
 def test_all_example_files_present(examples):
-    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic"}
+    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic", "dynamic12", "zones_concave"}
 
 
 @pytest.mark.parametrize(
@@ -349,10 +349,24 @@ def test_example_parameters(examples, stem, sensors1, sensors2, sigma_sc):
 
 def test_examples_share_one_geometry(examples):
     reference = examples["fig1a_sc_sc"]
-    for s in examples.values():
+    for name, s in examples.items():
+        if name in ("dynamic12", "zones_concave"):  # not the paper's geometry: one large team; restricted airspace
+            continue
         np.testing.assert_array_equal(s.uav_positions, reference.uav_positions)
         np.testing.assert_array_equal(s.initial_guesses, reference.initial_guesses)
         np.testing.assert_array_equal(s.threat_centers, reference.threat_centers)
+
+
+def test_dynamic12_is_one_large_dynamic_team_far_out(examples):
+    s, paper = examples["dynamic12"], examples["fig2_dynamic"]
+    (team,) = s.teams
+    assert team.n_uavs == 12 and team.is_dynamic and s.noise == paper.noise
+    gaps = np.hypot(*(team.uav_positions[:, None] - team.uav_positions[None]).transpose(2, 0, 1))
+    assert gaps[np.triu_indices(12, 1)].min() >= 300.0
+    assert np.hypot(*(team.uav_positions - team.emitter).T).min() > 35e3
+    np.testing.assert_array_equal(team.emitter, paper.teams[0].emitter)
+    np.testing.assert_array_equal(team.initial_guess, paper.teams[0].initial_guess)
+    np.testing.assert_array_equal(s.threat_centers, paper.threat_centers)
 
 
 def test_example_geometry_as_designed(examples):
@@ -774,7 +788,7 @@ def test_to_dict_is_plain_base_units(examples):
     assert team["uav_positions"][0] == [35000.0, 19000.0] and team["sensors"] == ["SC", "SC", "AOA"]
     assert d["noise"]["sigma_aoa"] == pytest.approx(2 * math.pi * 1e-5 / 180)
     assert d["threats"][2] == {"center": [14000.0, 4000.0], "kappa": 2000.0}
-    assert set(d) == {"name", "description", "speed", "dt", "turn_rate_deg", "clearance", "information", "noise", "teams", "threats"}
+    assert set(d) == {"name", "description", "speed", "dt", "turn_rate_deg", "clearance", "information", "min_separation", "noise", "teams", "threats"}
     assert not any(k.endswith(("_km", "_deg")) for k in team) and "turn_rate_deg" in d
     with pytest.raises(TypeError, match="scenario must be a Scenario"):
         scenario_to_dict({"teams": []})

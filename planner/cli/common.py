@@ -88,7 +88,7 @@ def _default_out(scenario_path: str, suffix: str = "") -> Path:
     return Path("out") / (Path(scenario_path).stem + suffix)
 
 
-RUN_FILES = ("result.npz", "result.json", "trajectories.png", "metrics.png", "allocation.png", "trajectories.gif")
+RUN_FILES = ("result.npz", "result.json", "trajectories.png", "metrics.png", "safety.png", "allocation.png", "trajectories.gif")
 """What ``uavplan run`` (and ``demo``) may write into its directory."""
 
 
@@ -231,13 +231,14 @@ def _write_run_outputs(result, out: Path, *, animate: bool, frames: int, quiet: 
     from .. import plotting
 
     dynamic = result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams)
-    writes = {"result.npz", "result.json", "trajectories.png", "metrics.png"}
-    writes |= {"allocation.png"} if dynamic else set()
-    writes |= {"trajectories.gif"} if animate else set()
-    _remove_earlier_outputs(out, writes)
     figures = [("trajectories.png", plotting.plot_trajectories), ("metrics.png", plotting.plot_metrics)]
+    if result.scenario is not None:
+        figures.append(("safety.png", plotting.plot_safety))
     if dynamic:
         figures.append(("allocation.png", plotting.plot_allocation))
+    writes = {"result.npz", "result.json", "trajectories.gif"} if animate else {"result.npz", "result.json"}
+    writes |= {name for name, _ in figures}
+    _remove_earlier_outputs(out, writes)
     written = [out / "result.npz", out / "result.json"]
     with _phases(1 + len(figures) + animate, f"writing {out}", quiet) as begin:
         begin("result.npz, result.json")

@@ -43,12 +43,14 @@ class Recorder:
         self.measured = np.zeros((T, U), dtype=bool)
         self.can_localize = np.ones((T, N), dtype=bool)
         self.planning_time = np.zeros(steps)
+        self.allocation_time = np.zeros(T)
         self.keep_out_active = np.zeros((steps, U), dtype=bool)
         self.singular = np.zeros((steps, N), dtype=bool)
         self.solver_status = np.full(steps, "", dtype=object)
         self.solver_iterations = np.zeros(steps, dtype=int)
         self.solver_time = np.zeros(steps)
         self.fallback = np.zeros(steps, dtype=bool)
+        self.unsafe = np.zeros((steps, U), dtype=bool)
         # Row 0 of the allocation before any is made; later rows start as a copy of the one
         # before, so a lost UAV keeps the kind it last had.
         self.sensors[0] = first_sensors
@@ -88,6 +90,7 @@ class Recorder:
         self.solver_iterations[k] = step.iterations
         self.solver_time[k] = step.solver_time
         self.fallback[k] = step.fallback
+        self.unsafe[k] = step.unsafe
         self.planning_time[k] = step.plan_time
 
     def result(self, layout, emitters: np.ndarray, metadata: dict, scenario) -> SimulationResult:
@@ -103,12 +106,14 @@ class Recorder:
             instant_crlb_trace=self.instant_crlb_trace,
             estimator_success=self.estimator_success,
             planning_time=self.planning_time,
+            allocation_time=self.allocation_time,
             keep_out_active=self.keep_out_active,
             singular=self.singular,
             solver_status=self.solver_status.astype(str),
             solver_iterations=self.solver_iterations,
             solver_time=self.solver_time,
             fallback=self.fallback,
+            unsafe=self.unsafe,
             active=self.active,
             measured=self.measured,
             can_localize=self.can_localize,

@@ -18,11 +18,13 @@ import time
 
 import numpy as np
 
+from ..allocation import first_combination
 from ..results import SimulationResult
 from ..scenario import Scenario
 from ..scenario.events import event_to_dict
 from ..scenario.layout import layout_of
 from ..steering import GRADIENTS, MyopicPlanner, RecedingHorizonPlanner
+from ..steering.safety import SafetyLayer
 from .faults import EventSchedule
 from .recorder import Recorder
 from .stages import allocate_sensors, certify, estimate, measure, move, plan, take_losses
@@ -108,9 +110,10 @@ def simulate(
         scenario=scenario, positions=np.array(scenario.uav_positions, dtype=float), headings=np.array(scenario.uav_headings, dtype=float),
         active=np.ones(layout.n_uavs, dtype=bool), teams=teams, planner=planner, template=planner,
         plan_teams=np.arange(layout.n_teams), plan_uavs=np.arange(layout.n_uavs),
+        safety=SafetyLayer(scenario, keep_out_margin=getattr(_myopic_of(planner), "keep_out_margin", None)),
     )
     emitters = np.array([team.emitter for team in teams])
-    recorder = Recorder(steps, layout.n_uavs, layout.n_teams, np.concatenate([t.kinds if t.kinds is not None else t.combos[0] for t in teams]))
+    recorder = Recorder(steps, layout.n_uavs, layout.n_teams, np.concatenate([t.kinds if t.kinds is not None else first_combination(t.uavs.size) for t in teams]))
     t_start = time.perf_counter()
 
     for k in range(steps + 1):
@@ -120,14 +123,16 @@ def simulate(
         for i, team in enumerate(loop.teams):
             observation = None
             if team.can_localize:
+                t_alloc = time.perf_counter()
                 team.allocated = allocate_sensors(team, faults.reported, faults.dropped, noise, use_prior)
+                recorder.allocation_time[k] += time.perf_counter() - t_alloc if team.dynamic else 0.0
                 observation = measure(team, team.allocated, loop.positions, faults, rng, noise_vec, k)
                 estimate(team, observation)
             recorder.team(k, i, team, observation)
         recorder.index(k, loop, emitters)
         if k < steps:
             step = plan(loop, faults, mode, use_prior, layout, k)
-            step = certify(step, loop, faults)
+            step = certify(step, loop, faults, mode)
             move(loop, step, faults)
             recorder.step(k, step)
         if progress is not None:
@@ -147,6 +152,10 @@ def simulate(
         "wall_time": time.perf_counter() - t_start,
     }
     return recorder.result(layout, emitters, metadata, scenario)
+
+
+def _myopic_of(planner):
+    return planner.myopic if isinstance(planner, RecedingHorizonPlanner) else planner
 
 
 def _check_arguments(scenario, steps, mode, planner, gradient, horizon, progress) -> tuple[int, str]:

@@ -69,6 +69,11 @@ RESULT_JSON = "result.json"
 FORMAT = "uavplan-result"
 FORMAT_VERSION = 1
 _JSON_KEY = "__json__"  # the JSON document inside a single-file result
+# Arrays added after format version 1 was fixed: files written before them load with these.
+_LATER_ARRAYS = {
+    "allocation_time": lambda arrays: np.zeros(arrays["positions"].shape[0]),
+    "unsafe": lambda arrays: np.zeros(arrays["keep_out_active"].shape, dtype=bool),
+}
 _ZIP_MAGIC = b"PK\x03\x04"
 
 
@@ -304,7 +309,7 @@ def _read_npz(path: Path, names) -> dict[str, np.ndarray]:
         raise ResultFileError(path, f"damaged: {_brief(exc)}") from None
     except Exception as exc:  # noqa: BLE001 - zipfile.BadZipFile, EOFError, zlib.error, struct.error, OSError ...
         raise ResultFileError(path, f"damaged or truncated ({type(exc).__name__}: {_brief(exc)})") from None
-    missing = [name for name in names if name not in arrays]
+    missing = [name for name in names if name not in arrays and name not in _LATER_ARRAYS]
     if missing:
         shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
         raise ResultFileError(path, f"missing array(s) {shown}; not a complete uavplan result")
@@ -425,6 +430,7 @@ def _check_document(document, source: str) -> None:
 def _build_result(result_class, arrays: dict[str, np.ndarray], document: dict, source: str, scenario=None, npz_source=None):
     if scenario is None and document.get("scenario") is not None:
         scenario = scenario_from_dict(document["scenario"], source=f"{source} (scenario)")
+    arrays = {**{name: make(arrays) for name, make in _LATER_ARRAYS.items() if name not in arrays}, **arrays}
     _check_arrays(result_class, arrays, document, scenario, npz_source or source, source)
     fields = {name: arrays[name] for name in result_class.array_fields()}
     try:

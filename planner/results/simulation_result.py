@@ -44,6 +44,9 @@ class SimulationResult:
         without any measurement, the previous step's flag).
     planning_time : (steps,) ndarray, s
         Wall time of each planning call (all teams).
+    allocation_time : (steps+1,) ndarray, s
+        Wall time of the sensor allocation (eq. 21) at each index, all dynamic teams
+        together (0 where no team allocates).
     keep_out_active : (steps, U) bool ndarray
         Steps where the keep-out rule changed a UAV's heading.
     singular : (steps, N) bool ndarray
@@ -56,7 +59,13 @@ class SimulationResult:
     solver_time : (steps,) ndarray, s
         Horizon mode: IPOPT wall time (0 in myopic mode).
     fallback : (steps,) bool ndarray
-        Horizon mode: steps that fell back to the myopic step.
+        Horizon mode: steps that fell back to the myopic step (a failed solve, or a first
+        step the safety layer did not certify).
+    unsafe : (steps, U) bool ndarray
+        Steps where the safety layer found no admissible heading for the UAV and it took
+        the heading that maximised its worst clearance instead (:mod:`planner.steering.safety`;
+        in paper mode, ``min_separation = 0`` and no zones: steps whose chord entered a
+        keep-out circle or left no loiter circle clear of it).
     active : (steps+1, U) bool ndarray
         False from the index at which a UAV is lost (``UavLost`` event) on.
     measured : (steps+1, U) bool ndarray
@@ -89,12 +98,14 @@ class SimulationResult:
     instant_crlb_trace: np.ndarray
     estimator_success: np.ndarray
     planning_time: np.ndarray
+    allocation_time: np.ndarray
     keep_out_active: np.ndarray
     singular: np.ndarray
     solver_status: np.ndarray
     solver_iterations: np.ndarray
     solver_time: np.ndarray
     fallback: np.ndarray
+    unsafe: np.ndarray
     active: np.ndarray
     measured: np.ndarray
     can_localize: np.ndarray
@@ -120,7 +131,8 @@ class SimulationResult:
             "positions": ((T, U, 2), "f"), "headings": ((T, U), "f"), "sensors": ((T, U), "U"),
             "estimates": ((T, N, 2), "f"), "area_1sigma": ((T, N), "f"), "squared_error": ((T, N), "f"),
             "crlb_trace": ((T, N), "f"), "instant_area_1sigma": ((T, N), "f"), "instant_crlb_trace": ((T, N), "f"),
-            "estimator_success": ((T, N), "b"), "planning_time": ((S,), "f"), "keep_out_active": ((S, U), "b"),
+            "estimator_success": ((T, N), "b"), "planning_time": ((S,), "f"), "allocation_time": ((T,), "f"),
+            "keep_out_active": ((S, U), "b"), "unsafe": ((S, U), "b"),
             "singular": ((S, N), "b"), "solver_status": ((S,), "U"), "solver_iterations": ((S,), "i"),
             "solver_time": ((S,), "f"), "fallback": ((S,), "b"), "active": ((T, U), "b"), "measured": ((T, U), "b"),
             "can_localize": ((T, N), "b"), "team_of_uav": ((U,), "i"), "emitters": ((N, 2), "f"),

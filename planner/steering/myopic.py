@@ -11,26 +11,28 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from collections import OrderedDict
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from models._checks import as_float
+from models._checks import COMPILED_CACHE_SIZE, as_float
 from models.noise import NOISE_SIZE
 from models.objective import SINGULAR_RATIO, log_det_sx, log_objective_sx
 
 from ..scenario.layout import Layout, check_plan_inputs, layout_of
 from .._kernel import BufferedFunction
 from .kinematics import keep_out_step, turn_radius
+from .safety import SafetyLayer
 
 log = logging.getLogger(__name__)
 
 GRADIENTS = ("exact", "finite-difference")
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def build_steering(team_sensors: tuple[tuple[str, ...], ...], n_threats: int) -> ca.Function:
     """Compiled objective of every team and its exact gradient, in one function.
 
@@ -81,7 +83,7 @@ def _wrap_sx(x):
     return ca.atan2(ca.sin(x), ca.cos(x))
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=COMPILED_CACHE_SIZE)
 def build_steering_step(team_sensors: tuple[tuple[str, ...], ...], n_threats: int) -> ca.Function:
     """The whole unconstrained planning step of every UAV in one compiled function.
 
@@ -159,6 +161,10 @@ class MyopicPlan:
         UAVs whose heading the keep-out rule changed.
     solve_time : float, s
         Wall time of the planning call.
+    safety_changed : (U,) bool ndarray
+        UAVs whose heading the safety layer replaced (:meth:`MyopicPlanner.plan` only).
+    unsafe : (U,) bool ndarray
+        UAVs for which the safety layer found no admissible heading (:meth:`MyopicPlanner.plan` only).
     """
 
     positions: np.ndarray
@@ -168,6 +174,8 @@ class MyopicPlan:
     singular: np.ndarray
     keep_out_active: np.ndarray
     solve_time: float
+    safety_changed: np.ndarray | None = None
+    unsafe: np.ndarray | None = None
 
 
 class MyopicPlanner:
@@ -199,7 +207,8 @@ class MyopicPlanner:
         self.gradient = gradient
         self.delta = as_float("delta", delta, positive=True)
         self.keep_out_margin = self.layout.step_length if keep_out_margin is None else as_float("keep_out_margin", keep_out_margin, nonnegative=True)
-        self._kernels: dict = {}
+        self._kernels: OrderedDict = OrderedDict()  # at most COMPILED_CACHE_SIZE sensor patterns
+        self._safety: SafetyLayer | None = None
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> MyopicPlan:
         """Next waypoint of every UAV.
@@ -220,9 +229,23 @@ class MyopicPlanner:
         Returns
         -------
         MyopicPlan
+            The gradient step passed through the scenario's safety layer
+            (:mod:`planner.steering.safety`): with ``min_separation > 0``, no-fly zones, hard
+            threat circles or an operating area, every waypoint is certified on its chord.
         """
         args = check_plan_inputs(self.layout, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior)
-        return self._plan(*args)
+        t0 = time.perf_counter()
+        plan = self._plan(*args)
+        safe = self.safety.certify(args[0], args[1], plan.headings, args[2], proposed_positions=plan.positions)
+        return replace(plan, positions=safe.positions, headings=safe.headings, safety_changed=safe.changed, unsafe=safe.unsafe,
+                       solve_time=time.perf_counter() - t0)
+
+    @property
+    def safety(self) -> SafetyLayer:
+        """The safety layer of this planner's scenario (built on first use)."""
+        if self._safety is None:
+            self._safety = SafetyLayer(self.scenario, keep_out_margin=self.keep_out_margin)
+        return self._safety
 
     # The simulation calls this with inputs it has already validated.
     def _kernel(self, team_sensors) -> BufferedFunction:
@@ -238,6 +261,10 @@ class MyopicPlanner:
             for index, value in enumerate(fixed, start=4):
                 kernel.set(index, value)
             self._kernels[team_sensors] = kernel
+            while len(self._kernels) > COMPILED_CACHE_SIZE:
+                self._kernels.popitem(last=False)
+        else:
+            self._kernels.move_to_end(team_sensors)
         return kernel
 
     def _plan(self, P, headings, S, team_sensors, priors) -> MyopicPlan:

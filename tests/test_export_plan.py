@@ -33,7 +33,7 @@ def _enu(latlon, origin):
 def test_plan_files_follow_the_qgc_format_and_carry_the_airspace(zoned_run, tmp_path, origin):
     scenario, result, out = zoned_run
     written = export(out, origin, fmt="qgc-plan", out_dir=tmp_path, every=20)
-    assert [p.name for p in written] == [f"uav_{u:02d}.plan" for u in range(scenario.n_uavs)]
+    assert [p.name for p in written] == [f"uav_{u + 1:02d}.plan" for u in range(scenario.n_uavs)]  # UAVs from 1 (issue 13)
     plan = json.loads(written[0].read_text())
     assert plan["fileType"] == "Plan" and plan["version"] == 1 and plan["groundStation"] == "QGroundControl"
     items = plan["mission"]["items"]
@@ -64,4 +64,4 @@ def test_the_command_writes_plan_files_for_a_southern_origin(zoned_run, tmp_path
     proc = subprocess.run([sys.executable, "-m", "planner", "export", str(out), "--origin=-34.9,138.6,100", "--format", "qgc-plan", "--out", str(tmp_path)],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert sorted(p.name for p in tmp_path.glob("*.plan"))[0] == "uav_00.plan"
+    assert sorted(p.name for p in tmp_path.glob("*.plan"))[0] == "uav_01.plan"

@@ -422,7 +422,7 @@ def test_a_rerun_removes_what_an_earlier_run_left_and_says_which(run_dir, tmp_pa
     proc = uavplan("run", FIG1A, "--steps", 4, "--out", out, "--quiet")
     assert proc.returncode == 0, proc.stderr
     now = {p.name for p in out.iterdir()}
-    assert now == {"result.npz", "result.json", "trajectories.png", "metrics.png", "notes.txt"}, now
+    assert now == {"result.npz", "result.json", "trajectories.png", "metrics.png", "safety.png", "notes.txt"}, now
     removed = sorted(earlier - now)
     assert "trajectories.gif" in removed and "uav_06.waypoints" in removed
     lines = proc.stderr.strip().splitlines()

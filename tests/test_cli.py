@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
+import math
 import os
 import shutil
 import signal
@@ -90,6 +93,10 @@ def bad_scenarios(tmp_path):
         "type.toml": (text.replace("beta = 8.0 ", 'beta = "eight" '), "teams[1].beta"),
         "value.toml": (text.replace("hard_radius_km = 8.0", "hard_radius_km = -8.0"), "teams[1].hard_radius"),
         "syntax.toml": ("speed = [\n", "invalid TOML"),
+        "fast.toml": (text.replace("speed = 30.0 ", "speed = 1e308 "), "speed"),
+        "far.toml": (text.replace("emitter_km = [20.0, 30.0]", "emitter_km = [20.0, 3e300]"), "teams[1].emitter"),
+        "deep.toml": ("speed = " + "[" * 100_000 + "]" * 100_000 + "\n", "too deeply"),
+        "deep_key.toml": (text.replace("beta = 8.0 ", "beta = " + "[" * 2_000 + "]" * 2_000 + " "), "'beta'"),
     }
     paths = {}
     for name, (content, field) in cases.items():
@@ -216,6 +223,295 @@ def test_export_qgc_wpl_and_geojson(run_dir, tmp_path):
     assert proc.returncode == 2 and "not a result directory" in proc.stderr
 
 
+@pytest.mark.parametrize(
+    "argv, origin",
+    [
+        (["--origin", "-34.9,138.6"], "-34.9,138.6"),  # Adelaide: south
+        (["--origin", "-34.6,-58.4,25"], "-34.6,-58.4,25"),  # Buenos Aires: south and west, with altitude
+        (["--origin", "40.7,-74.0"], "40.7,-74.0"),  # New York: west
+        (["--origin", "-.5,-.5"], "-.5,-.5"),
+        (["--origin", "-33.9, 18.4, 10"], "-33.9, 18.4, 10"),  # one argument with spaces
+        (["--orig", "-1e1,2e1"], "-1e1,2e1"),  # an abbreviated option
+        (["--origin=-12.0,-77.0"], "-12.0,-77.0"),  # the spelling that always worked
+    ],
+)
+def test_export_origin_accepts_southern_and_western_coordinates(argv, origin):
+    from planner.cli import build_parser
+
+    args = build_parser().parse_args(["export", "some/dir", *argv, "--format", "geojson"])
+    assert args.origin == origin and args.format == "geojson" and args.result_dir == "some/dir"
+
+
+def test_export_origin_still_needs_a_value(capsys):
+    from planner.cli import build_parser
+
+    for argv in (["--origin", "-q"], ["--origin"], ["--origin", "--format", "geojson"]):
+        with pytest.raises(SystemExit) as info:
+            build_parser().parse_args(["export", "some/dir", *argv])
+        assert info.value.code == 2
+    assert "--origin" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("origin", ["-34.9,138.6", "-22.9,-43.2,12"])
+def test_export_to_a_southern_origin(run_dir, tmp_path, origin):
+    proc = uavplan("export", run_dir, "--origin", origin, "--format", "geojson", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "mission.geojson").read_text())
+    lat, lon, *alt = (float(v) for v in origin.split(","))
+    assert doc["properties"]["origin"] == {"lat_deg": lat, "lon_deg": lon, "alt_m": alt[0] if alt else 0.0}
+    first = doc["features"][0]["geometry"]["coordinates"][0]
+    assert abs(first[1] - lat) < 1.0 and abs(first[0] - lon) < 1.0
+
+
+@pytest.mark.parametrize(
+    "option, match",
+    [(("--altitude", "1e300"), "altitude"), (("--altitude", "-50000"), "altitude"), (("--origin", "47,8,1e300"), "origin altitude")],
+)
+def test_export_refuses_altitudes_outside_a_sane_range(run_dir, tmp_path, option, match):
+    args = ("--origin", "47.3977,8.5456") if option[0] != "--origin" else ()
+    proc = uavplan("export", run_dir, *args, *option, "--out", tmp_path / "x")
+    assert proc.returncode == 2 and match in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
+
+
+@pytest.mark.parametrize("damage", ["truncated npz", "empty json", "other run's arrays"])
+def test_export_of_a_damaged_result_is_one_line_naming_the_file(run_dir, tmp_path, damage):
+    broken = tmp_path / "broken"
+    shutil.copytree(run_dir, broken)
+    if damage == "truncated npz":
+        data = (broken / "result.npz").read_bytes()
+        (broken / "result.npz").write_bytes(data[: len(data) // 2])
+        culprit = broken / "result.npz"
+    elif damage == "empty json":
+        (broken / "result.json").write_bytes(b"")
+        culprit = broken / "result.json"
+    else:  # a 3-UAV result's arrays beside the 6-UAV scenario
+        scenario = load_scenario(FIG2)
+        simulate(scenario.replace(teams=scenario.teams[:1]), steps=30).save(tmp_path / "small")
+        shutil.copy(tmp_path / "small" / "result.npz", broken / "result.npz")
+        culprit = broken / "result.npz"
+    proc = uavplan("export", broken, "--origin", "47.3977,8.5456", "--out", tmp_path / "x")
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr and str(culprit) in lines[0], lines
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
+
+
+# ---- output locations checked before any work (issue 13, defect 2)
+
+
+def _bad_location(tmp_path: Path, kind: str) -> Path:
+    if kind == "a file":
+        (tmp_path / "afile").write_text("precious\n")
+        return tmp_path / "afile"
+    if kind == "under a file":
+        (tmp_path / "afile").write_text("precious\n")
+        return tmp_path / "afile" / "sub"
+    if kind == "dangling link":
+        (tmp_path / "link").symlink_to(tmp_path / "gone" / "away")
+        return tmp_path / "link"
+    if kind == "read-only":
+        if os.geteuid() == 0:
+            pytest.skip("root writes into read-only directories")
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        return ro / "out"
+    if kind == "a file where a figure goes":
+        (tmp_path / "out" / "trajectories.png").mkdir(parents=True)
+        return tmp_path / "out"
+    raise AssertionError(kind)
+
+
+LONG = ("--steps", 200_000)  # minutes of work: an error after it would time the test out
+
+
+@pytest.mark.parametrize("kind", ["a file", "under a file", "dangling link", "read-only"])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("run", FIG1A, *LONG),
+        ("demo", *LONG),
+        ("compare", FIG1A, *LONG),
+        ("montecarlo", FIG1A, "--runs", 1000, *LONG, "--workers", 1),
+    ],
+    ids=["run", "demo", "compare", "montecarlo"],
+)
+def test_a_bad_output_location_is_refused_before_any_work(tmp_path, kind, command):
+    out = _bad_location(tmp_path, kind)
+    proc = uavplan(*command, "--out", out, "--quiet", timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr and "--out" in lines[0] and str(out) in lines[0], lines
+    if kind in ("a file", "under a file"):
+        assert (tmp_path / "afile").read_text() == "precious\n"
+
+
+@pytest.mark.parametrize("kind", ["a file", "under a file", "dangling link", "a file where a figure goes"])
+def test_export_and_run_check_their_output_files_first(run_dir, tmp_path, kind):
+    out = _bad_location(tmp_path, kind)
+    if kind == "a file where a figure goes":
+        proc = uavplan("run", FIG1A, *LONG, "--out", out, timeout=60)
+        culprit = out / "trajectories.png"
+    else:
+        proc = uavplan("export", run_dir, "--origin", "47,8", "--out", out, timeout=60)
+        culprit = out
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(culprit) in lines[0], lines
+
+
+def test_library_writers_name_a_bad_output_location(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    result = simulate(load_scenario(FIG1A), steps=2)
+    with pytest.raises(ValueError, match=r"afile.*not a directory"):
+        result.save(tmp_path / "afile")
+    with pytest.raises(ValueError, match=r"afile.*not a directory"):
+        montecarlo(load_scenario(FIG1A), runs=1, steps=1, workers=1, out_dir=tmp_path / "afile" / "mc")
+    from planner.results.export import export
+
+    result.save(tmp_path / "ok")
+    with pytest.raises(ValueError, match=r"afile.*not a directory"):
+        export(tmp_path / "ok", (47.0, 8.0), out_dir=tmp_path / "afile")
+
+
+# ---- temporaries of killed runs (issue 13, defect 9)
+
+
+def test_a_later_run_removes_the_temporaries_a_killed_run_left(tmp_path, monkeypatch):
+    import planner._atomic as atomic
+    from planner.cli import main
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    stale = [
+        f".trajectories.png.{int(dead.stdout)}-1a2b3c4d.tmp.png",
+        "..trajectories.png.1a2b3c4d.tmp.png.5e6f7a8b.tmp.png",  # what an older version could leave
+        f".trajectories.gif.{int(dead.stdout)}-99999999.tmp.gif",
+    ]
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in stale:
+        (out / name).write_bytes(b"half a file")
+    (out / ".keep").write_text("not ours")
+    asked = []
+    make = atomic._temporary_name
+    monkeypatch.setattr(atomic, "_temporary_name", lambda path: (asked.append(Path(path)), make(path))[1])
+    assert main(["run", str(FIG2), "--steps", "3", "--out", str(out), "--animate", "--frames", "2", "--quiet"]) == 0
+    hidden = sorted(p.name for p in out.iterdir() if p.name.startswith("."))
+    assert hidden == [".keep"], hidden
+    assert asked and not [p for p in asked if atomic._TEMPORARY.match(p.name)], asked  # never a temporary of a temporary
+
+
+# ---- a run directory describes one run (issue 13, defect 10)
+
+
+def test_a_rerun_removes_what_an_earlier_run_left_and_says_which(run_dir, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(run_dir, out)  # fig2 (dynamic teams), 30 steps, animated
+    for fmt in ("qgc-wpl", "geojson"):
+        assert uavplan("export", out, "--origin", "47,8", "--format", fmt).returncode == 0
+    (out / "notes.txt").write_text("mine")
+    earlier = {p.name for p in out.iterdir()}
+    assert {"trajectories.gif", "allocation.png", "mission.geojson", "uav_01.waypoints"} <= earlier
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("speed = -1\n")
+    assert uavplan("run", bad, "--out", out).returncode == 2
+    assert {p.name for p in out.iterdir()} == earlier  # a run that does not happen removes nothing
+
+    proc = uavplan("run", FIG1A, "--steps", 4, "--out", out, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    now = {p.name for p in out.iterdir()}
+    assert now == {"result.npz", "result.json", "trajectories.png", "metrics.png", "safety.png", "notes.txt"}, now
+    removed = sorted(earlier - now)
+    assert "trajectories.gif" in removed and "uav_06.waypoints" in removed
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and all(name in lines[0] for name in removed) and str(out) in lines[0], lines
+    assert SimulationResult.load(out).steps == 4
+
+
+def test_one_target_area_default_for_compare_montecarlo_and_the_library():
+    """Issue 13, defect 15: the A_1sigma target has one default, 1e-3 m^2, wherever it is asked for."""
+    import inspect
+
+    from planner.cli import build_parser
+    from planner.studies import DEFAULT_TARGET_AREA
+    from planner.studies.montecarlo import DEFAULT_TARGET_AREA as MONTECARLO_DEFAULT
+
+    parser = build_parser()
+    compare = parser.parse_args(["compare", "s.toml"]).target_area
+    campaign = parser.parse_args(["montecarlo", "s.toml"]).target_area
+    assert compare == campaign == DEFAULT_TARGET_AREA == MONTECARLO_DEFAULT == 1e-3
+    assert inspect.signature(montecarlo).parameters["target_area"].default == DEFAULT_TARGET_AREA
+    for command in ("compare", "montecarlo"):
+        text = " ".join(uavplan(command, "--help").stdout.split())
+        assert "(default: 0.001)" in text.rsplit("--target-area M2", 1)[1][:200]
+
+
+def test_numbering_is_one_based_in_everything_people_read(tmp_path):
+    """Issue 13, defect 14: team 1 and UAV 1 are the first everywhere a person reads."""
+    unnamed = tmp_path / "unnamed.toml"
+    unnamed.write_text("\n".join(line for line in FIG1A.read_text().splitlines() if not line.startswith('name = "team')))
+    assert all(t.name == "" for t in load_scenario(unnamed).teams)
+    checked = uavplan("validate", unnamed).stdout
+    assert "team 1: 3 UAVs" in checked and "team 2: 3 UAVs" in checked and "team 0" not in checked
+    out = tmp_path / "run"
+    proc = uavplan("run", unnamed, "--steps", 3, "--out", out)
+    assert proc.returncode == 0 and "  team 1: final error" in proc.stdout and "team 0" not in proc.stdout, proc.stdout
+    pair = json.loads((out / "result.json").read_text())["summary"]["closest_uav_pair"]
+    assert all(1 <= u <= 6 for u in pair)
+    assert uavplan("export", out, "--origin", "47,8").returncode == 0
+    assert sorted(p.name for p in out.glob("uav_*.waypoints")) == [f"uav_{u:02d}.waypoints" for u in range(1, 7)]
+    assert uavplan("export", out, "--origin", "47,8", "--format", "geojson").returncode == 0
+    features = json.loads((out / "mission.geojson").read_text())["features"]
+    paths = [f["properties"] for f in features if f["properties"]["kind"] == "path"]
+    assert [p["uav"] for p in paths] == [1, 2, 3, 4, 5, 6] and [p["team"] for p in paths] == [1, 1, 1, 2, 2, 2]
+    assert sorted(f["properties"]["team"] for f in features if f["properties"]["kind"] == "emitter") == [1, 2]
+    assert sorted(f["properties"]["threat"] for f in features if f["properties"]["kind"] == "threat") == [1, 2, 3]
+    mc = tmp_path / "mc"
+    proc = uavplan("montecarlo", unnamed, "--runs", 2, "--steps", 3, "--workers", 1, "--out", mc)
+    assert proc.returncode == 0 and "  team 1: final error" in proc.stdout and "team 0" not in proc.stdout, proc.stdout
+    header = (mc / "runs.csv").read_text().splitlines()[0]
+    assert "team1_final_rmse_m" in header and "team2_final_rmse_m" in header and "team0" not in header
+    assert sorted(json.loads((mc / "summary.json").read_text())["final"]) == ["team1", "team2"]
+
+
+# ---- progress for every long phase, on a terminal only (issue 13, defect 13)
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def _stderr_of(argv, monkeypatch, terminal: bool) -> str:
+    from planner.cli import main
+
+    err = _Terminal() if terminal else io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    assert main([str(a) for a in argv]) == 0
+    return err.getvalue()
+
+
+def test_every_long_phase_shows_progress_on_a_terminal(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    shown = _stderr_of(["run", FIG2, "--steps", 6, "--out", out, "--animate", "--frames", 4], monkeypatch, terminal=True)
+    for phase in ("fig2_dynamic (myopic)", "result.npz", "trajectories.png", "metrics.png", "allocation.png", "trajectories.gif"):
+        assert phase in shown, (phase, shown[-600:])
+    assert "frame" in shown and "/5" in shown  # four frames and the encoding of the GIF
+    shown = _stderr_of(["export", out, "--origin", "47,8", "--format", "geojson"], monkeypatch, terminal=True)
+    assert "mission.geojson" in shown
+    shown = _stderr_of(["compare", FIG1A, "--steps", 2, "--horizon", 3, "--out", tmp_path / "cmp"], monkeypatch, terminal=True)
+    assert all(phase in shown for phase in ("(myopic)", "(horizon)", "comparison.png")), shown[-600:]
+    shown = _stderr_of(["montecarlo", FIG1A, "--runs", 2, "--steps", 2, "--workers", 1, "--out", tmp_path / "mc"], monkeypatch, terminal=True)
+    assert all(phase in shown for phase in ("run", "montecarlo.png")), shown[-600:]
+
+
+def test_no_progress_off_a_terminal_or_with_quiet(tmp_path, monkeypatch):
+    assert _stderr_of(["run", FIG2, "--steps", 3, "--out", tmp_path / "a", "--animate", "--frames", 2], monkeypatch, terminal=False) == ""
+    assert _stderr_of(["run", FIG2, "--steps", 3, "--out", tmp_path / "b", "--animate", "--frames", 2, "--quiet"], monkeypatch, terminal=True) == ""
+
+
 # ---- compare, demo
 
 
@@ -225,9 +521,20 @@ def test_compare(tmp_path):
     header = next(line for line in proc.stdout.splitlines() if "myopic" in line and "horizon" in line)
     assert header.split()[-2:] == ["myopic", "horizon"]
     assert "final RMSE" in proc.stdout and "time to A_1sigma" in proc.stdout and "fallback steps" in proc.stdout
+    # One planning call plans both teams: its times come once, not under each team (issue 13, defect 16),
+    # with the first call (its set-up) apart from the later ones and from IPOPT's own, limited, time.
+    teams, run = proc.stdout.split("all teams (one planning call a step)")
+    assert "planning" not in teams and run.count("median planning time") == 1
+    assert "first planning call" in run and "later steps" in run and "max IPOPT time [ms] (IPOPT's limit: 500)" in run
     assert_real_png(tmp_path / "comparison.png", min_size=(600, 300))
     myopic, horizon = SimulationResult.load(tmp_path / "myopic"), SimulationResult.load(tmp_path / "horizon")
     assert myopic.metadata["mode"] == "myopic" and horizon.metadata["mode"] == "horizon"
+    from planner.studies import planning_times
+
+    times = planning_times({"myopic": myopic, "horizon": horizon})
+    assert times["horizon"].first_ms == horizon.planning_time[0] * 1e3
+    assert times["horizon"].max_after_first_ms == horizon.planning_time[1:].max() * 1e3
+    assert times["horizon"].max_solver_ms == horizon.solver_time.max() * 1e3 and math.isnan(times["myopic"].max_solver_ms)
     assert myopic.steps == horizon.steps == 8
     assert_same_arrays(simulate(load_scenario(FIG1A), steps=8), myopic)
 
@@ -306,3 +613,57 @@ def test_montecarlo_killed_midway_resumes_every_run_once(tmp_path):
     # A different campaign into the same directory is refused.
     refused = uavplan("montecarlo", FIG1A, "--runs", 10, "--steps", 151, "--seed", 11, "--workers", 1, "--out", out)
     assert refused.returncode == 2 and "steps" in refused.stderr and "Traceback" not in refused.stderr
+
+
+# ---- workers end with their parent (issue 13, defect 8)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has ended; only its parent (gone) could reap it
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process tree from /proc")
+@pytest.mark.parametrize("mode", ["myopic", "horizon"])
+def test_montecarlo_workers_end_when_their_parent_is_killed(tmp_path, mode):
+    command = [sys.executable, "-m", "planner", "montecarlo", str(FIG1A), "--runs", "8", "--steps", "3000", "--mode", mode,
+               "--workers", "2", "--out", str(tmp_path / "mc"), "--quiet"]
+    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        family: set[int] = set()
+        while True:  # the two workers and the resource tracker, busy
+            family |= set(_children(proc.pid))
+            workers = [p for p in family if "spawn_main" in Path(f"/proc/{p}/cmdline").read_text(errors="replace")] if family else []
+            if len(workers) >= 2 and all(_alive(p) for p in workers):
+                break
+            assert proc.poll() is None and time.monotonic() < deadline, "the campaign did not start its workers"
+            time.sleep(0.05)
+        time.sleep(3.0 if mode == "myopic" else 6.0)  # inside their runs (horizon: inside IPOPT)
+        family |= {g for p in family for g in _children(p)}
+        os.kill(proc.pid, signal.SIGKILL)  # the parent alone
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while [p for p in family if _alive(p)] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        survivors = [p for p in family if _alive(p)]
+        assert not survivors, f"still running 10 s after their parent was killed: {survivors}"
+    finally:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the group this test started, if anything is left

@@ -66,10 +66,25 @@ def test_recorded_montecarlo_summary_is_reproduced():
 
     doc = json.loads((GOLDEN / "montecarlo_fig1e.json").read_text())
     scenario = scenario_from_dict(record.tomllib.loads(doc["scenario_toml"]))
-    summary = montecarlo(scenario, runs=4, mode="myopic", steps=200, seed=21, workers=1, keep_runs=False, figure=False)
+    # Recorded with the campaign target of its day, 10 m^2 (since issue 13 the default is 1e-3 m^2).
+    target = doc["summary"]["target_area_m2"]
+    summary = montecarlo(scenario, runs=4, mode="myopic", steps=200, seed=21, workers=1, keep_runs=False, figure=False, target_area=target)
     got = json.loads(json.dumps(summary.to_dict()))
     for volatile in ("wall_time_s", "versions", "backend"):
         got.pop(volatile, None)
     for row in got.get("table", []):
         row.pop("wall_time_s", None)
-    assert got == doc["summary"]
+    # The recording numbered teams from 0 ("team0", "team1"); since issue 13 what people read
+    # numbers them from 1. The mapping is mechanical: recorded "team{i}" is "team{i + 1}" now.
+    want = dict(doc["summary"])
+    want["final"] = {f"team{int(key[len('team'):]) + 1}": value for key, value in want["final"].items()}
+    # Every recorded number is reproduced exactly; keys added since (the CRLB against the
+    # Monte Carlo MSE, issue 13) are new figures, not changes, and are left out here.
+    assert _recorded_part(got, want) == want
+
+
+def _recorded_part(got, want):
+    """``got`` restricted, at every level of nesting, to the keys ``want`` has."""
+    if isinstance(want, dict) and isinstance(got, dict):
+        return {key: _recorded_part(got[key], value) for key, value in want.items() if key in got}
+    return got

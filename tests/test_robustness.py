@@ -43,7 +43,10 @@ from planner import (  # noqa: E402
     simulate,
 )
 from planner import plotting  # noqa: E402
+from planner.export import export  # noqa: E402
+from planner.montecarlo import montecarlo  # noqa: E402
 from planner.myopic import MyopicPlan  # noqa: E402
+from planner.studies.comparison import compare_results  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"
@@ -147,6 +150,46 @@ BAD_INPUT = [
 def test_bad_input_is_refused_naming_the_argument(what, call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def _tiny_result():
+    return simulate(scenario(), steps=2)
+
+
+def _tiny_summary():
+    return montecarlo(scenario(), runs=1, steps=1, workers=1)
+
+
+# Objects of the wrong type where the API expects an executor, a callback, an Axes, a result or
+# a path: a TypeError naming the argument, never an AttributeError from deep inside (issue 13, defect 12).
+WRONG_OBJECTS = [
+    ("executor", lambda: montecarlo(scenario(), runs=2, steps=1, executor="x"), r"executor must be a concurrent\.futures\.Executor.*got str"),
+    ("executor", lambda: montecarlo(scenario(), runs=2, steps=1, executor=4), r"executor must be .*got int"),
+    ("progress", lambda: montecarlo(scenario(), runs=1, steps=1, workers=1, progress="bar"), r"progress must be callable.*got str"),
+    ("ax", lambda: plotting.plot_trajectories(_tiny_result(), ax="x"), r"ax must be a matplotlib Axes.*got str"),
+    ("ax", lambda: plotting.plot_allocation(_tiny_result(), ax=3), r"ax must be a matplotlib Axes.*got int"),
+    ("axes", lambda: plotting.plot_metrics(_tiny_result(), axes=["a", "b", "c"]), r"axes\[0\] must be a matplotlib Axes.*got str"),
+    ("axes", lambda: plotting.plot_montecarlo(_tiny_summary(), axes=["a", "b", "c"]), r"axes\[0\] must be a matplotlib Axes"),
+    ("result", lambda: plotting.plot_trajectories("x"), r"result must be a planner\.SimulationResult.*got str"),
+    ("result", lambda: plotting.plot_metrics(5), r"result must be a planner\.SimulationResult.*got int"),
+    ("result", lambda: plotting.animate_trajectories({"positions": []}, "a.gif"), r"result must be a planner\.SimulationResult.*got dict"),
+    ("result", lambda: plotting.cumulative_fim("x", 0), r"result must be a planner\.SimulationResult"),
+    ("result", lambda: plotting.closest_approach(None), r"result must be a planner\.SimulationResult.*got NoneType"),
+    ("results", lambda: plotting.plot_comparison({"myopic": "x"}), r"results\['myopic'\] must be a planner\.SimulationResult.*got str"),
+    ("summary", lambda: plotting.plot_montecarlo("x"), r"summary must be a MonteCarloSummary.*got str"),
+    ("results", lambda: compare_results({"a": 3}), r"results\['a'\] must be a planner\.SimulationResult.*got int"),
+    ("results", lambda: compare_results(["a"]), r"results must be a dict of mode -> SimulationResult.*got list"),
+    ("result_dir", lambda: export(5, (47.0, 8.0)), r"result_dir must be a directory .*or a SimulationResult, got int"),
+    ("out_dir", lambda: _tiny_result().save(5), r"out_dir must be a directory path.*got int"),
+]
+
+
+@pytest.mark.parametrize("argument, call, match", WRONG_OBJECTS, ids=[f"{a}-{i}" for i, (a, *_rest) in enumerate(WRONG_OBJECTS)])
+def test_wrong_objects_are_a_type_error_naming_the_argument(argument, call, match, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(TypeError, match=match):
+        call()
+    plt.close("all")
 
 
 MINIMAL = """\
@@ -296,6 +339,34 @@ def test_closed_loop_and_figures_at_the_extremes(distance, speed, sigma):
     for a in np.ravel(axes):
         assert np.all(np.isfinite(a.get_ylim())) and a.get_ylim()[0] > 0
     plt.close("all")
+
+
+@pytest.mark.parametrize(
+    "distance, sigma",
+    [(1e-3, 1e-30), (1e-3, 1e30), (1e8, 1e-30), (1e8, 1e30)],
+    ids=["1 mm, 1e-30", "1 mm, 1e30", "100 000 km, 1e-30", "100 000 km, 1e30"],
+)
+def test_the_largest_accepted_values_still_give_finite_results(distance, sigma):
+    """The loader's limits (issue 13, defect 3) are the truth: at their corners a run stays finite."""
+    from models._checks import MAX_LENGTH, SIGMA_RANGE
+
+    assert SIGMA_RANGE[0] <= sigma <= SIGMA_RANGE[1]
+    noise = NoiseModel(sigma_aoa=sigma, sigma_tdoa=sigma, sigma_sc=sigma, gamma=1.9, scan_rate=sigma)
+    corner = np.array([0.99 * MAX_LENGTH - 7 * distance, -0.99 * MAX_LENGTH + 2 * distance]) if distance > 1 else np.zeros(2)
+    angles = np.deg2rad([80.0, 95.0, 110.0])
+    teams = tuple(
+        Team(emitter=corner + [3 * distance * i, 0.0], initial_guess=corner + [3 * distance * i + 0.05 * distance, -0.03 * distance],
+             uav_positions=corner + [3 * distance * i, 0.0] + distance * np.stack([np.cos(angles), np.sin(angles)], axis=1),
+             sensors=sensors, beta=5.0, hard_radius=0.3 * distance)
+        for i, sensors in enumerate((("SC", "SC", "AOA"), "dynamic", ("TDOA", "TDOA", "TDOA")))
+    )
+    s = Scenario(teams=teams, threats=(Threat(corner + 0.5 * distance, 0.1 * distance),), noise=noise,
+                 speed=0.05 * min(distance, 1e6), turn_rate_deg=10.0, min_separation=0.0)
+    r = simulate(s, steps=30, seed=3)
+    for name in ("positions", "headings", "estimates", "squared_error"):
+        assert np.all(np.isfinite(getattr(r, name))), name
+    for name in ("area_1sigma", "crlb_trace", "instant_area_1sigma", "instant_crlb_trace"):
+        assert not np.any(np.isnan(getattr(r, name))), name
 
 
 # ------------------------------------------------------------------------------------------

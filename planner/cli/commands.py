@@ -8,13 +8,17 @@ from pathlib import Path
 
 from .common import (
     PROG,
+    RUN_FILES,
     UsageError,
+    _check_out,
     _default_out,
     _fmt,
     _load_scenario,
     _one_line,
+    _phases,
     _print,
     _progress,
+    _remove_earlier_outputs,
     _report_result,
     _save,
     _simulate,
@@ -27,9 +31,9 @@ from .common import (
 
 def cmd_run(args) -> int:
     scenario = _load_scenario(args.scenario)
-    out = Path(args.out) if args.out else _default_out(args.scenario)
+    out = _check_out(Path(args.out) if args.out else _default_out(args.scenario), RUN_FILES)
     result = _simulate(scenario, args, args.mode, f"{Path(args.scenario).stem} ({args.mode})")
-    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
+    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames, quiet=args.quiet)
     _print(args, *_report_result(result, f"{Path(args.scenario).name}, {args.mode}, seed {args.seed}"))
     _print(args, f"wrote {out}/: " + ", ".join(p.name for p in written))
     return 0
@@ -38,35 +42,37 @@ def cmd_run(args) -> int:
 def cmd_demo(args) -> int:
     path = demo_scenario_path()
     scenario = _load_scenario(str(path))
-    out = Path(args.out)
+    out = _check_out(Path(args.out), RUN_FILES)
     result = _simulate(scenario, args, "myopic", "demo (paper Fig. 1a)")
-    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames)
+    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames, quiet=args.quiet)
     _print(args, *_report_result(result, "paper Fig. 1a (two SC teams), myopic, seed 0"))
     _print(args, f"wrote {out}/: " + ", ".join(p.name for p in written))
     return 0
 
 
 def cmd_compare(args) -> int:
-    from ..results import result_summary
-    from ..studies.comparison import compare_results, format_table
+    from ..studies.comparison import compare_results, format_table, planning_times
 
     scenario = _load_scenario(args.scenario)
-    out = Path(args.out) if args.out else _default_out(args.scenario, "-compare")
+    out = _check_out(Path(args.out) if args.out else _default_out(args.scenario, "-compare"), ("comparison.png",))
+    for mode in ("myopic", "horizon"):
+        _check_out(out / mode, RUN_FILES)
     results = {}
     for mode in ("myopic", "horizon"):
         results[mode] = _simulate(scenario, args, mode, f"{Path(args.scenario).stem} ({mode})")
+        _remove_earlier_outputs(out / mode, {"result.npz", "result.json"})
         results[mode].save(out / mode)
     from .. import plotting
 
-    figure = _save(plotting.plot_comparison(results), out / "comparison.png")
+    with _phases(1, f"writing {out}", args.quiet) as begin:
+        begin("comparison.png")
+        figure = _save(plotting.plot_comparison(results), out / "comparison.png")
     rows = compare_results(results, args.target_area)
-    summaries = {mode: result_summary(r) for mode, r in results.items()}
     print(f"{Path(args.scenario).name}: {args.steps} steps, seed {args.seed}, horizon H = {args.horizon}")
-    table = format_table(rows, _team_names(scenario), args.target_area)
-    width = len(table.splitlines()[0]) - 24
+    table = format_table(rows, _team_names(scenario), args.target_area, planning=planning_times(results))
+    width = len(table.splitlines()[0]) - 12 * len(results)
     print(table)
-    print(f"{'fallback steps':{width}}" + "".join(f"{s['fallback_steps']:>12}" for s in summaries.values()))
-    print(f"{'wall time [s]':{width}}" + "".join(f"{_fmt(r.metadata.get('wall_time'), digits=3):>12}" for r in results.values()))
+    print(f"  {'wall time [s]':{width - 2}}" + "".join(f"{_fmt(r.metadata.get('wall_time'), digits=3):>12}" for r in results.values()))
     _print(args, f"wrote {figure}, {out / 'myopic'}/result.*, {out / 'horizon'}/result.*")
     return 0
 
@@ -74,8 +80,11 @@ def cmd_compare(args) -> int:
 def cmd_montecarlo(args) -> int:
     from ..studies.montecarlo import montecarlo
 
+    from ..studies.montecarlo import CAMPAIGN_FILES, RUNS_DIR
+
     scenario = _load_scenario(args.scenario)
-    out = Path(args.out) if args.out else _default_out(args.scenario, f"-montecarlo-{args.mode}")
+    out = _check_out(Path(args.out) if args.out else _default_out(args.scenario, f"-montecarlo-{args.mode}"), CAMPAIGN_FILES)
+    _check_out(out / RUNS_DIR)
     kwargs = dict(
         runs=args.runs,
         mode=args.mode,
@@ -104,8 +113,13 @@ def cmd_montecarlo(args) -> int:
         else:
             kwargs["workers"] = args.workers
         description = f"{Path(args.scenario).stem} ({args.mode}, {args.steps} steps)"
-        callback = stack.enter_context(_progress(args.runs, description, args.quiet, unit="run"))
-        summary = montecarlo(scenario, progress=callback, **kwargs)
+        with _progress(args.runs, description, args.quiet, unit="run") as callback:
+            summary = montecarlo(scenario, progress=callback, figure=False, **kwargs)
+    from ..plotting import plot_montecarlo
+
+    with _phases(1, f"writing {out}", args.quiet) as begin:
+        begin("montecarlo.png")
+        _save(plot_montecarlo(summary), out / "montecarlo.png")
     backend = f"Dask at {args.scheduler}" if args.scheduler else summary.backend
     resumed = f", {summary.resumed} resumed from {out}" if summary.resumed else ""
     lines = [
@@ -114,12 +128,13 @@ def cmd_montecarlo(args) -> int:
     ]
     final = summary.to_dict()["final"]
     for i, name in enumerate(_team_names(scenario)):
-        team = final[f"team{i}"]
-        e, a = team["final_rmse_m"], team["final_area_1sigma_m2"]
+        team = final[f"team{i + 1}"]
+        e, a, bound = team["final_rmse_m"], team["final_area_1sigma_m2"], team["mse_over_crlb"]
         lines.append(
             f"  {name}: final error median {_fmt(e['median'], 'm')} (5-95 %: {_fmt(e['p5'])}-{_fmt(e['p95'])}), "
-            f"A_1sigma median {_fmt(a['median'], 'm^2')}; {team['runs_reaching_target']}/{summary.n_runs} runs "
-            f"reached A_1sigma <= {_fmt(args.target_area, 'm^2')}"
+            f"A_1sigma median {_fmt(a['median'], 'm^2')}; MSE / mean tr CRLB {_fmt(bound['ratio'], digits=3)} "
+            f"({100 * bound['confidence']:.0f} %: {_fmt(bound['low'], digits=3)}-{_fmt(bound['high'], digits=3)}); "
+            f"{team['runs_reaching_target']}/{summary.n_runs} runs reached A_1sigma <= {_fmt(args.target_area, 'm^2')}"
         )
     lines.append(f"wrote {out}/: runs/, runs.csv, summary.json, montecarlo.png")
     _print(args, *lines)
@@ -137,8 +152,11 @@ def cmd_export(args) -> int:
     for name in ("result.npz", "result.json"):
         if not (result_dir / name).is_file():
             raise UsageError(f"{result_dir}: not a result directory (no {name}); write one with 'uavplan run'")
+    _check_out(Path(args.out) if args.out else result_dir, ("mission.geojson",), "--out" if args.out else "RESULT_DIR")
     try:
-        written = export(result_dir, origin, fmt=args.format, out_dir=args.out, every=args.every, altitude=args.altitude)
+        with _phases(1, f"export to {args.out or result_dir}", args.quiet) as begin:
+            begin("mission.geojson" if args.format == "geojson" else "uav_*.waypoints")
+            written = export(result_dir, origin, fmt=args.format, out_dir=args.out, every=args.every, altitude=args.altitude)
     except (ValueError, TypeError) as exc:
         # A result.json whose scenario no longer validates, or a corrupt file: bad input.
         raise UsageError(_one_line(str(exc))) from exc

@@ -88,22 +88,66 @@ def _default_out(scenario_path: str, suffix: str = "") -> Path:
     return Path("out") / (Path(scenario_path).stem + suffix)
 
 
+RUN_FILES = ("result.npz", "result.json", "trajectories.png", "metrics.png", "safety.png", "allocation.png", "trajectories.gif")
+"""What ``uavplan run`` (and ``demo``) may write into its directory."""
+
+
+def _check_out(directory: Path, files=(), option: str = "--out") -> Path:
+    """``directory`` checked before any work: a bad output location is a :class:`UsageError`."""
+    from .._atomic import check_output_directory
+
+    try:
+        return check_output_directory(directory, files)
+    except ValueError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
+def _on_terminal(quiet: bool) -> bool:
+    """Progress bars show only on a terminal (not in a pipe, a file or a CI log) and not with ``--quiet``."""
+    return not quiet and hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
+
+
 @contextlib.contextmanager
 def _progress(total: int, description: str, quiet: bool, unit: str = "step"):
     """A tqdm bar on stderr (off with ``--quiet`` or when stderr is not a terminal); yields a callback."""
-    disable = quiet or not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
-    if disable:
+    if not _on_terminal(quiet):
         yield None
         return
     from tqdm import tqdm
 
     bar = tqdm(total=total, desc=description, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
 
-    def callback(done: int, _total: int) -> None:
+    def callback(done: int, total: int) -> None:
+        if total != bar.total:
+            bar.total = total
         bar.update(done - bar.n)
 
     try:
         yield callback
+    finally:
+        bar.close()
+
+
+@contextlib.contextmanager
+def _phases(total: int, description: str, quiet: bool):
+    """A bar over ``total`` named phases (figures, files); yields ``begin(name)``, called as each starts."""
+    if not _on_terminal(quiet):
+        yield lambda name: None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=description, unit="file", file=sys.stderr, dynamic_ncols=True, leave=False)
+    started = False
+
+    def begin(name: str) -> None:
+        nonlocal started
+        if started:
+            bar.update(1)
+        started = True
+        bar.set_postfix_str(name)  # refreshes: the name shows while the phase runs
+
+    try:
+        yield begin
     finally:
         bar.close()
 
@@ -127,7 +171,8 @@ def _print(args, *lines: str) -> None:
 
 
 def _team_names(scenario) -> list[str]:
-    return [t.name or f"team {i}" for i, t in enumerate(scenario.teams)]
+    """What a person reads for each team: its name, else "team 1", "team 2", ... (one-based)."""
+    return [t.name or f"team {i + 1}" for i, t in enumerate(scenario.teams)]
 
 
 def _figure_of(drawn):
@@ -152,23 +197,60 @@ def _save(drawn, path: Path) -> Path:
     return save_figure(_figure_of(drawn), path)
 
 
-def _write_run_outputs(result, out: Path, *, animate: bool, frames: int) -> list[Path]:
+def _animate(result, path: Path, frames: int, quiet: bool) -> Path:
+    """The GIF, with a bar over its frames and the encoding that follows them."""
     from .. import plotting
-    from .._atomic import atomic_path
 
-    result.save(out)
-    written = [out / "result.npz", out / "result.json"]
-    written.append(_save(plotting.plot_trajectories(result), out / "trajectories.png"))
-    written.append(_save(plotting.plot_metrics(result), out / "metrics.png"))
+    with _progress(frames + 1, path.name, quiet, unit="frame") as callback:
+        return plotting.animate_trajectories(result, path, frames=frames, progress=callback)
+
+
+def _remove_earlier_outputs(out: Path, writes) -> list[Path]:
+    """Delete what an earlier run left in ``out`` that this one will not replace, and say which.
+
+    A run directory describes one run: the figures this run does not draw (a GIF without
+    ``--animate``, the allocation of a scenario without dynamic teams) and every export of
+    the earlier result would otherwise sit beside the new result as if they were its own.
+    Other files are left alone.
+    """
+    from ..results.export import EXPORT_FILES
+
+    if not out.is_dir():
+        return []
+    stale = [out / name for name in RUN_FILES if name not in writes and (out / name).is_file()]
+    for pattern in EXPORT_FILES.values():
+        stale += [p for p in sorted(out.glob(pattern)) if p.is_file()]
+    for path in stale:
+        path.unlink()
+    if stale:
+        log.warning("removed from %s what an earlier run left there: %s", out, ", ".join(p.name for p in stale))
+    return stale
+
+
+def _write_run_outputs(result, out: Path, *, animate: bool, frames: int, quiet: bool = False) -> list[Path]:
+    from .. import plotting
+
+    dynamic = result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams)
+    figures = [("trajectories.png", plotting.plot_trajectories), ("metrics.png", plotting.plot_metrics)]
     if result.scenario is not None:
-        written.append(_save(plotting.plot_safety(result), out / "safety.png"))
-    if result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams):
-        written.append(_save(plotting.plot_allocation(result), out / "allocation.png"))
-    if animate:
-        gif = out / "trajectories.gif"
-        with atomic_path(gif) as tmp:
-            plotting.animate_trajectories(result, tmp, frames=frames)
-        written.append(gif)
+        figures.append(("safety.png", plotting.plot_safety))
+    if dynamic:
+        figures.append(("allocation.png", plotting.plot_allocation))
+    writes = {"result.npz", "result.json", "trajectories.gif"} if animate else {"result.npz", "result.json"}
+    writes |= {name for name, _ in figures}
+    _remove_earlier_outputs(out, writes)
+    written = [out / "result.npz", out / "result.json"]
+    with _phases(1 + len(figures) + animate, f"writing {out}", quiet) as begin:
+        begin("result.npz, result.json")
+        result.save(out)
+        for name, plot in figures:
+            begin(name)
+            written.append(_save(plot(result), out / name))
+        if animate:
+            begin("trajectories.gif")
+            # animate_trajectories writes atomically itself: a temporary of a temporary would be
+            # named ..trajectories.gif.X.tmp.gif.Y.tmp.gif and outlive a killed run.
+            written.append(_animate(result, out / "trajectories.gif", frames, quiet))
     return written
 
 
@@ -176,7 +258,7 @@ def _report_result(result, label: str) -> list[str]:
     from ..results import result_summary
 
     s = result_summary(result)
-    names = _team_names(result.scenario) if result.scenario is not None else [f"team {i}" for i in range(len(s["final_rmse_m"]))]
+    names = _team_names(result.scenario) if result.scenario is not None else [f"team {i + 1}" for i in range(len(s["final_rmse_m"]))]
     lines = [f"{label}: {s['steps']} steps in {_fmt(result.metadata.get('wall_time'), 's', 3)}"]
     for i, name in enumerate(names):
         lines.append(

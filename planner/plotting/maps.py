@@ -12,7 +12,7 @@ from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Ellipse, Patch, Polygon
 
-from .._atomic import atomic_path
+from .._atomic import atomic_path, clean_directory
 from .geometry import auto_ellipse_scale, cumulative_fim, error_ellipse
 from .style import (
     AREA_STYLE,
@@ -26,9 +26,12 @@ from .style import (
     THREAT_EDGE,
     THREAT_FACE,
     THREAT_MARKER,
+    _check_axes,
+    _check_result,
     _indices,
     _map_axes,
     _scenario_of,
+    run_label,
     _superscript_power,
     _team_indices,
     _team_label,
@@ -266,10 +269,10 @@ def plot_trajectories(
     (eq. 19) with a diamond at the centre; hard threat circles red rings; no-fly zones hatched
     red, the operating area dashed green. Legend entries of things outside ``zoom`` are left out.
     """
-    scenario = _scenario_of(result, scenario)
+    scenario = _scenario_of(_check_result(result), scenario)
     idx = _indices(result, steps)
     team_ids = _team_indices(result, teams)
-    m = _Map(_map_axes(ax), _check_zoom(zoom))
+    m = _Map(_map_axes(_check_axes(ax)), _check_zoom(zoom))
     dt = float(scenario.dt)
     threats_seen = _draw_threats(m, scenario)
     _draw_airspace(m, scenario)
@@ -285,6 +288,8 @@ def plot_trajectories(
             r"threat, radius $\kappa$",
         )
     m.finish(legend)
+    if not m.ax.get_title():
+        m.ax.set_title(run_label(result, scenario))
     return m.ax
 
 
@@ -305,7 +310,7 @@ def _extent(result, scenario, team_ids) -> tuple[float, float, float, float]:
 
 
 def animate_trajectories(
-    result, path, *, frames: int = 60, fps: int = 15, scenario=None, teams=None, dpi: int = 80
+    result, path, *, frames: int = 60, fps: int = 15, scenario=None, teams=None, dpi: int = 80, progress=None
 ) -> Path:
     """Write an animated GIF of the run: the map of :func:`plot_trajectories` growing in time.
 
@@ -323,6 +328,9 @@ def animate_trajectories(
     scenario, teams
         As in :func:`plot_trajectories`.
     dpi : int
+    progress : callable, optional
+        ``progress(done, total)`` after each frame and once more when the GIF is encoded
+        (``total`` = frames drawn + 1; the encoding after the last frame takes a while).
 
     Returns
     -------
@@ -335,7 +343,7 @@ def animate_trajectories(
     """
     from matplotlib.animation import PillowWriter
 
-    scenario = _scenario_of(result, scenario)
+    scenario = _scenario_of(_check_result(result), scenario)
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if isinstance(fps, bool) or not isinstance(fps, (int, np.integer, float)) or not fps > 0:
@@ -343,26 +351,33 @@ def animate_trajectories(
     path = Path(path)
     if path.suffix.lower() != ".gif":
         raise ValueError(f"path must end in .gif, got {str(path)!r}")
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be callable as progress(done, total) or None, got {type(progress).__name__}")
     team_ids = _team_indices(result, teams)
     n = result.positions.shape[0]
     ks = np.unique(np.linspace(0, n - 1, min(int(frames), n)).round().astype(int))
+    report = progress if progress is not None else (lambda done, total: None)
     zoom = _extent(result, scenario, team_ids)
     dt = float(scenario.dt)
+    label = run_label(result, scenario)
 
     fig = plt.figure(figsize=(7.6, 6.0))
     ax = fig.add_axes((0.09, 0.09, 0.6, 0.83))  # the legend goes right of the axes
     path.parent.mkdir(parents=True, exist_ok=True)
+    clean_directory(path.parent)
     try:
         with atomic_path(path) as tmp:
             writer = PillowWriter(fps=fps)
             with writer.saving(fig, str(tmp), dpi):
-                for k in ks:
+                for i, k in enumerate(ks):
                     ax.clear()
                     plot_trajectories(
                         result, ax, scenario=scenario, steps=int(k), teams=team_ids, show_ellipses=False, zoom=zoom
                     )
-                    ax.set_title(f"t = {k * dt:.0f} s (step {k} of {n - 1})")
+                    ax.set_title(f"{label}\nt = {k * dt:.0f} s (step {k} of {n - 1})", fontsize="medium")
                     writer.grab_frame()
+                    report(i + 1, len(ks) + 1)
+            report(len(ks) + 1, len(ks) + 1)
     finally:
         plt.close(fig)
     return path

@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from .geometry import boundary_clearance_series, separation_series
-from .style import _dt, _scenario_of, _time_label
+from .style import _check_axes, _check_result, _dt, _label_figure, _nothing_to_plot, _scenario_of, _time_label, run_label
 
 _BOUNDARY_COLORS = {"no-fly zones": "#a61c00", "hard threat circles": "#cc4125", "operating area": "#38761d", "keep-out": "#3d85c6"}
 
@@ -29,14 +29,17 @@ def plot_safety(result, axes=None, *, scenario=None) -> np.ndarray:
         threat circle, the operating area's edge and its team's keep-out circle (0 is the
         boundary). Steps the safety layer flagged ``unsafe`` are marked.
     """
-    scenario = _scenario_of(result, scenario)
+    scenario = _scenario_of(_check_result(result), scenario)
     if axes is None:
-        _, axes = plt.subplots(2, 1, figsize=(8.0, 6.2), sharex=True, layout="constrained")
+        fig, axes = plt.subplots(2, 1, figsize=(8.0, 6.2), sharex=True, layout="constrained")
+        _label_figure(fig, run_label(result, scenario))
     axes = np.asarray(axes, dtype=object).ravel()
+    for i, a in enumerate(axes):
+        _check_axes(a, f"axes[{i}]")
     steps = result.positions.shape[0] - 1
     if steps == 0:
         for a in axes:
-            a.text(0.5, 0.5, "no steps: nothing to plot", ha="center", va="center", transform=a.transAxes)
+            _nothing_to_plot(a, "nothing to plot: a run of 0 steps has no step whose chords could be checked")
         return axes
     t = (np.arange(steps) + 0.5) * _dt(result)
     sep = separation_series(result)

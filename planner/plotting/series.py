@@ -9,7 +9,20 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Patch
 
-from .style import SENSOR_STYLE, _dt, _positive, _team_indices, _team_label, _time_label, team_color
+from .style import (
+    SENSOR_STYLE,
+    _check_axes,
+    _check_result,
+    _dt,
+    _label_figure,
+    _nothing_to_plot,
+    _positive,
+    _team_indices,
+    _team_label,
+    _time_label,
+    run_label,
+    team_color,
+)
 
 
 def _switch_times(result, team: int) -> np.ndarray:
@@ -62,18 +75,28 @@ def plot_metrics(
     emitter (NOTES.md); the squared error ``||s_hat - s||^2`` is of one run, so the bound
     ``tr CRLB`` (dashed in its panel) holds for its mean, not for every sample.
     """
+    _check_result(result)
     if isinstance(metrics, str) or not metrics or any(m not in METRICS for m in metrics):
         raise ValueError(f"metrics must be a non-empty sequence of {tuple(METRICS)}, got {metrics!r}")
     if axes is None:
-        _, axes = plt.subplots(len(metrics), 1, figsize=(8.0, 1.0 + 2.4 * len(metrics)), sharex=True, layout="constrained", squeeze=False)
+        fig, axes = plt.subplots(len(metrics), 1, figsize=(8.0, 1.0 + 2.4 * len(metrics)), sharex=True, layout="constrained", squeeze=False)
+        _label_figure(fig, run_label(result))
     axes = np.asarray(axes, dtype=object).ravel()
     if axes.size != len(metrics):
         raise ValueError(f"axes must hold {len(metrics)} Axes, one per metric {tuple(metrics)}, got {axes.size}")
+    for i, a in enumerate(axes):
+        if a is None:
+            raise TypeError(f"axes[{i}] must be a matplotlib Axes, got None")
+        _check_axes(a, f"axes[{i}]")
     team_ids = _team_indices(result, teams)
     scenario = result.scenario
     t = np.arange(result.positions.shape[0]) * _dt(result)
     for a, metric in zip(axes, metrics):
         ylabel, title, field = METRICS[metric]
+        if t.size < 2:
+            a.set_title(title, fontsize="medium")
+            _nothing_to_plot(a)
+            continue
         for i in team_ids:
             color, label = team_color(i), _team_label(scenario, i)
             if metric == "squared_error":
@@ -112,14 +135,16 @@ def plot_allocation(result, ax: Axes | None = None, *, teams=None) -> Axes:
     -----
     Dynamic teams choose their combination at every step by paper eq. (21) (Table I).
     """
-    scenario = result.scenario
+    scenario = _check_result(result).scenario
+    _check_axes(ax)
     if teams is None and scenario is not None:
         dynamic = [i for i, team in enumerate(scenario.teams) if getattr(team, "is_dynamic", False)]
         teams = dynamic or None
     team_ids = _team_indices(result, teams)
     if ax is None:
         n_rows = int(sum(np.sum(result.team_of_uav == i) for i in team_ids))
-        _, ax = plt.subplots(figsize=(9.0, 1.0 + 0.45 * n_rows), layout="constrained")
+        fig, ax = plt.subplots(figsize=(9.0, 1.0 + 0.45 * n_rows), layout="constrained")
+        _label_figure(fig, run_label(result))
     dt = _dt(result)
     n = result.sensors.shape[0]
     row, yticks, ylabels, kinds_used = 0, [], [], set()

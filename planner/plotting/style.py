@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from .._atomic import atomic_path
+from .._atomic import atomic_path, clean_directory
 
 SENSOR_STYLE: dict[str, dict[str, str]] = {
     "AOA": {"color": "#d62728", "marker": "^", "label": "AOA"},
@@ -47,6 +47,22 @@ def team_color(team: int) -> str:
 # helpers
 
 
+def _check_result(result, name: str = "result"):
+    """``result`` if it is a SimulationResult, else a TypeError naming the argument."""
+    from ..results import SimulationResult
+
+    if not isinstance(result, SimulationResult):
+        raise TypeError(f"{name} must be a planner.SimulationResult (from simulate or SimulationResult.load), got {type(result).__name__}")
+    return result
+
+
+def _check_axes(ax, name: str = "ax"):
+    """``ax`` if it is None or a matplotlib Axes, else a TypeError naming the argument."""
+    if ax is not None and not isinstance(ax, Axes):
+        raise TypeError(f"{name} must be a matplotlib Axes or None, got {type(ax).__name__} {ax!r:.40}")
+    return ax
+
+
 def _scenario_of(result, scenario):
     scenario = result.scenario if scenario is None else scenario
     if scenario is None:
@@ -54,6 +70,31 @@ def _scenario_of(result, scenario):
             "scenario is needed (threats, hard radii, noise) but result.scenario is None: pass scenario="
         )
     return scenario
+
+
+def run_label(result, scenario=None) -> str:
+    """``"fig1a_sc_sc, myopic, seed 0"``: the scenario, mode and seed of a run, for titles."""
+    scenario = result.scenario if scenario is None else scenario
+    name = (getattr(scenario, "name", "") or "unnamed scenario") if scenario is not None else "unknown scenario"
+    metadata = result.metadata if isinstance(result.metadata, dict) else {}
+    seed = metadata.get("seed")
+    seed_text = f"seed {seed}" if seed is not None else "seeded by a SeedSequence"
+    return f"{name}, {metadata.get('mode', 'unknown mode')}, {seed_text}"
+
+
+def _label_figure(fig, label: str) -> None:
+    """A figure-wide title, for figures a plotting function made itself."""
+    fig.suptitle(label, fontsize="medium")
+
+
+NOTHING_TO_PLOT = "nothing to plot: a run of 0 steps has one time index, no curve over time"
+
+
+def _nothing_to_plot(ax: Axes, text: str = NOTHING_TO_PLOT) -> None:
+    """Say so on ``ax`` instead of drawing an empty frame with a meaningless axis."""
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.35", wrap=True)
 
 
 def _team_label(scenario, team: int) -> str:
@@ -169,6 +210,7 @@ def save_figure(fig, path, *, dpi: int = 150, close: bool = True, **savefig_kwar
         raise ValueError(f"path must have a suffix naming the format (e.g. .png), got {str(path)!r}")
     savefig_kwargs.setdefault("bbox_inches", "tight")
     path.parent.mkdir(parents=True, exist_ok=True)
+    clean_directory(path.parent)
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, format=fmt, dpi=dpi, **savefig_kwargs)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models._checks import check_extent
+
 from .geometry import points_in_polygon, polygon_area, self_intersection
 
 __all__ = ["NoFlyZone", "as_polygon", "check_start_positions"]
@@ -32,6 +34,7 @@ def as_polygon(name: str, value) -> np.ndarray:
         raise ValueError(f"{name} vertices must hold at least 3 points to bound an area, got {V.shape[0]}")
     if not np.all(np.isfinite(V)):
         raise ValueError(f"{name} vertices must be finite numbers (m), got {V.tolist()}")
+    check_extent(name, V)  # larger coordinates cannot give finite distances
     if np.allclose(V[0], V[-1]) and V.shape[0] > 3:
         V = V[:-1]  # a closing vertex repeated at the end is the same polygon
     hit = self_intersection(V)

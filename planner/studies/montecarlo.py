@@ -48,6 +48,7 @@ import math
 import multiprocessing
 import os
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -56,12 +57,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text, remove_stale_temporaries
+from .._atomic import atomic_write_text, check_output_directory, clean_directory
 from ..closed_loop import MODES, simulate
 from ..results import SimulationResult, load_result_file, save_result_file, to_json_value, versions
 from ..scenario import Scenario, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict
 from ..steering import GRADIENTS, MyopicPlanner, RecedingHorizonPlanner
 from .campaign_summary import CAMPAIGN_VERSION, MonteCarloSummary, SeriesStats, _light, _summarise
+from .comparison import DEFAULT_TARGET_AREA  # one default for campaigns and comparisons: 1e-3 m^2
 
 __all__ = [
     "MonteCarloSummary",
@@ -76,11 +78,11 @@ log = logging.getLogger(__name__)
 
 
 
-DEFAULT_TARGET_AREA = 10.0
-"""m^2: the ``A_1sigma`` level whose first crossing ``runs.csv`` reports (``time_to_target``)."""
 
 CAMPAIGN_FORMAT = "uavplan-montecarlo"
 RUNS_DIR = "runs"
+CAMPAIGN_FILES = ("campaign.json", "runs.csv", "summary.json", "montecarlo.png")
+"""The files a campaign writes into its directory (besides ``runs/``)."""
 _RUN_FILE = re.compile(r"^run_(\d{5,})\.npz$")
 
 
@@ -246,9 +248,8 @@ def _run_path(out: Path, run: int) -> Path:
 
 def _load_finished(out: Path, runs: int, campaign_id: str, scenario: Scenario) -> dict[int, SimulationResult]:
     """Runs already on disk from this campaign (unreadable or foreign files are recomputed)."""
-    removed = remove_stale_temporaries(out / RUNS_DIR)
-    if removed:
-        log.info("removed %d temporary file(s) an interrupted campaign left in %s", len(removed), out / RUNS_DIR)
+    clean_directory(out)
+    clean_directory(out / RUNS_DIR)
     done: dict[int, SimulationResult] = {}
     for entry in sorted((out / RUNS_DIR).iterdir()):
         match = _RUN_FILE.match(entry.name)
@@ -267,6 +268,43 @@ def _load_finished(out: Path, runs: int, campaign_id: str, scenario: Scenario) -
         done[run] = result
     return done
 
+
+
+PARENT_POLL = 0.5
+"""s: how often a pool worker checks that the process that started it is still there."""
+
+
+def _end_with_parent(parent: int) -> None:
+    """Pool initializer: the worker ends when ``parent`` (the campaign) dies, even by SIGKILL.
+
+    A parent killed outright never tells its pool: its workers would finish their runs and
+    wait for more forever, each holding its planners (tens of MB), and the resource tracker
+    with them. On Linux the kernel kills the worker with its parent (``PR_SET_PDEATHSIG``);
+    everywhere a daemon thread polls the parent's process id, which changes when the parent
+    is gone, and ends the worker at once.
+    """
+    if parent <= 1:
+        return
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            PR_SET_PDEATHSIG = 1
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread below does it
+            pass
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(70)  # the parent is gone: nothing to return the runs to
+            time.sleep(PARENT_POLL)
+
+    if os.getppid() != parent:  # died before the kernel was told
+        os._exit(70)
+    threading.Thread(target=watch, name="uavplan-parent-watch", daemon=True).start()
 
 
 def _default_workers() -> int:
@@ -321,7 +359,8 @@ def montecarlo(
     progress : callable, optional
         ``progress(done, total)`` after each finished run (also once at the start).
     target_area : float, m^2
-        ``A_1sigma`` level of the ``time_to_target`` columns.
+        ``A_1sigma`` level of the ``time_to_target`` columns (default
+        :data:`~planner.studies.comparison.DEFAULT_TARGET_AREA`, 1e-3 m^2, as in the comparison).
     keep_runs : bool
         Keep every :class:`SimulationResult` in :attr:`MonteCarloSummary.runs`.
     figure : bool
@@ -335,9 +374,13 @@ def montecarlo(
     ------
     CampaignMismatchError
         ``out_dir`` holds another campaign.
+    ValueError
+        ``out_dir`` (or its ``runs/``) cannot be a writable directory: checked before any run.
     """
     t_start = time.perf_counter()
-    scenario, runs, steps, horizon = _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, target_area)
+    scenario, runs, steps, horizon = _check_arguments(
+        scenario, runs, mode, steps, horizon, gradient, workers, target_area, executor, progress
+    )
     seq = _seed_sequence(seed)
     if isinstance(seq.entropy, (list, tuple)) or seq.entropy is None:
         raise ValueError("seed: a SeedSequence with a list of entropy words is not supported; give an int")
@@ -345,6 +388,9 @@ def montecarlo(
     identity = _campaign_identity(scenario_toml, mode, steps, seq, horizon, gradient)
     campaign_id = _identity_id(identity)
     out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        check_output_directory(out, CAMPAIGN_FILES)  # before any run: a bad directory costs nothing
+        check_output_directory(out / RUNS_DIR)
 
     results: dict[int, SimulationResult] = {}
     if out is not None:
@@ -382,7 +428,7 @@ def montecarlo(
     return summary
 
 
-def _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, target_area):
+def _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, target_area, executor=None, progress=None):
     """The campaign's arguments checked: ``(scenario, runs, steps, horizon)``."""
     if isinstance(scenario, (str, os.PathLike)):
         scenario = load_scenario(scenario)
@@ -399,6 +445,13 @@ def _check_arguments(scenario, runs, mode, steps, horizon, gradient, workers, ta
         raise ValueError(f"target_area must be a finite number > 0 (m^2), got {target_area!r}")
     if gradient not in GRADIENTS:
         raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise TypeError(
+            f"executor must be a concurrent.futures.Executor (anything with submit(), e.g. "
+            f"dask.distributed.Client(address).get_executor()) or None, got {type(executor).__name__} {executor!r:.40}"
+        )
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be callable as progress(done, total) or None, got {type(progress).__name__} {progress!r:.40}")
     return scenario, int(runs), int(steps), int(horizon)
 
 
@@ -414,7 +467,9 @@ def _dispatch(tasks: list, finished: Callable, executor, workers) -> str:
         return "serial"
     n_workers = min(n_workers, len(tasks))
     context = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=context) as pool:
+    with cf.ProcessPoolExecutor(
+        max_workers=n_workers, mp_context=context, initializer=_end_with_parent, initargs=(os.getpid(),)
+    ) as pool:
         _execute(pool, tasks, finished)
     return f"ProcessPoolExecutor({n_workers})"
 

@@ -30,11 +30,14 @@ from planner.plotting import (  # noqa: E402
     closest_approach,
     cumulative_fim,
     error_ellipse,
+    mean_angular_separations,
+    mean_bearings,
     plot_allocation,
     plot_comparison,
     plot_metrics,
     plot_trajectories,
     save_figure,
+    threat_clearances,
 )
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
@@ -251,6 +254,51 @@ def test_angular_separations(mixed, bearings, gaps):
     np.testing.assert_allclose(angular_separations(result, 0, 3), gaps, atol=1e-9)
     with pytest.raises(ValueError, match="k must"):
         angular_separations(result, 0, STEPS + 1)
+
+
+def swinging(result, team, stations_deg, swing_deg, radius=5e3):
+    """Every index of ``result``: the team's UAVs swing sinusoidally about their stations, out of phase."""
+    P = result.positions.copy()
+    n = P.shape[0]
+    uavs = np.flatnonzero(result.team_of_uav == team)
+    phase = 2 * np.pi * np.arange(n)[:, None] / n + 2 * np.pi * np.arange(uavs.size)[None, :] / uavs.size
+    th = np.radians(np.asarray(stations_deg)[None, :] + swing_deg * np.sin(phase))
+    P[:, uavs] = result.emitters[team] + radius * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    return dataclasses.replace(result, positions=P)
+
+
+def test_mean_geometry_is_unbiased_where_sorted_gaps_are_not(mixed):
+    result = swinging(mixed, 0, (350.0, 110.0, 230.0), 10.0)
+    everything = slice(None)
+    bearings, spread = mean_bearings(result, 0, everything)
+    np.testing.assert_allclose(bearings, (350.0, 110.0, 230.0), atol=1e-9)
+    # a sinusoid of amplitude 10 has a standard deviation of 10 / sqrt(2) degrees
+    np.testing.assert_allclose(spread, 10.0 / math.sqrt(2.0), rtol=0.02)
+    np.testing.assert_allclose(mean_angular_separations(result, 0, everything), 120.0, atol=1e-9)
+    sorted_mean = np.mean([angular_separations(result, 0, k) for k in range(STEPS + 1)], axis=0)
+    assert sorted_mean[0] < 110.0 and sorted_mean[2] > 130.0  # the bias of sorting first
+    # the default window is the last quarter of the run; a steady team gives its stations
+    steady = swinging(mixed, 1, (0.0, 90.0, 180.0), 0.0, radius=8e3)
+    np.testing.assert_allclose(mean_angular_separations(steady, 1), (90.0, 90.0, 180.0), atol=1e-9)
+    np.testing.assert_allclose(mean_bearings(steady, 1)[1], 0.0, atol=1e-5)
+    with pytest.raises(ValueError, match="teams must"):
+        mean_bearings(result, 2)
+
+
+def test_threat_clearances_match_brute_force(mixed):
+    threats = mixed.scenario.threats
+    P = mixed.positions.copy()
+    P[9, 4] = np.asarray(threats[1].center) + [300.0, -400.0]  # 500 m from threat 2
+    result = dataclasses.replace(mixed, positions=P)
+    got = threat_clearances(result)
+    assert len(got) == len(threats)
+    assert got[1]["k"] == 9 and got[1]["uav"] == 4 and got[1]["team"] == 1
+    assert got[1]["distance"] == pytest.approx(500.0) and got[1]["ratio"] == pytest.approx(500.0 / threats[1].kappa)
+    for row, threat in zip(threat_clearances(mixed), threats):
+        best = np.linalg.norm(mixed.positions - threat.center, axis=-1).min()
+        assert row["distance"] == pytest.approx(best) and row["kappa"] == threat.kappa
+    with pytest.raises(ValueError, match="scenario is needed"):
+        threat_clearances(dataclasses.replace(mixed, scenario=None))
 
 
 def test_closest_approach_matches_brute_force(mixed):

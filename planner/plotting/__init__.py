@@ -15,7 +15,16 @@ axes. One colour and marker per sensor kind (:data:`SENSOR_STYLE`) and one colou
 """
 
 from .comparison import plot_comparison
-from .geometry import angular_separations, auto_ellipse_scale, closest_approach, cumulative_fim, error_ellipse
+from .geometry import (
+    angular_separations,
+    auto_ellipse_scale,
+    closest_approach,
+    cumulative_fim,
+    error_ellipse,
+    mean_angular_separations,
+    mean_bearings,
+    threat_clearances,
+)
 from .maps import animate_trajectories, plot_trajectories
 from .montecarlo import plot_montecarlo
 from .series import METRICS, plot_allocation, plot_metrics
@@ -37,5 +46,8 @@ __all__ = [
     "auto_ellipse_scale",
     "angular_separations",
     "closest_approach",
+    "mean_bearings",
+    "mean_angular_separations",
+    "threat_clearances",
     "METRICS",
 ]

@@ -1,4 +1,4 @@
-"""What the figures measure in a result: cumulative information, error ellipses, angular gaps, closest approaches."""
+"""What the figures measure in a result: cumulative information, error ellipses, angular gaps, closest approaches, threat clearances."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 
 from models import build_fim
 
-from .style import _index, _scenario_of, _team_indices
+from .style import _index, _indices, _scenario_of, _team_indices
 
 
 def cumulative_fim(result, team: int, k: int = -1, *, scenario=None) -> np.ndarray:
@@ -136,6 +136,109 @@ def angular_separations(result, team: int, k: int = -1) -> np.ndarray:
         return np.array([360.0])
     gaps = np.diff(np.append(bearings, bearings[0] + 360.0))
     return np.sort(gaps)
+
+
+def _last_quarter(result) -> slice:
+    n = result.positions.shape[0]
+    return slice(min(n - 1, (3 * (n - 1)) // 4), None)
+
+
+def mean_bearings(result, team: int, steps=None) -> tuple[np.ndarray, np.ndarray]:
+    """Each UAV's circular-mean bearing from its team's TRUE emitter over time, and its spread.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    team : int
+        Team index (0-based).
+    steps : None, int or slice
+        Time indices averaged over (as in :func:`~planner.plotting.plot_trajectories`: an int
+        ``k`` is ``0..k``, a slice a slice of ``0..steps``); default the last quarter of the run.
+
+    Returns
+    -------
+    bearings : (K,) ndarray, deg in [0, 360)
+        The direction of the mean of each UAV's unit bearing vectors.
+    spread : (K,) ndarray, deg
+        Circular standard deviation ``sqrt(-2 ln R)`` of each UAV's bearing (R the length of
+        that mean vector): a few degrees for a UAV that loops in place on the hard circle,
+        large for one that goes round the emitter.
+    """
+    (team,) = _team_indices(result, [team])
+    ks = _indices(result, _last_quarter(result) if steps is None else steps)
+    uavs = np.flatnonzero(result.team_of_uav == team)
+    d = result.positions[ks][:, uavs] - result.emitters[team]  # (n, K, 2)
+    th = np.arctan2(d[..., 1], d[..., 0])
+    c, s = np.cos(th).mean(axis=0), np.sin(th).mean(axis=0)
+    length = np.clip(np.hypot(c, s), 1e-300, 1.0)
+    return np.mod(np.degrees(np.arctan2(s, c)), 360.0), np.degrees(np.sqrt(-2.0 * np.log(length)))
+
+
+def mean_angular_separations(result, team: int, steps=None) -> np.ndarray:
+    """Angular gaps (deg, ascending) between a team's UAVs' mean bearings over time.
+
+    The geometry a team holds on its hard circle. It differs from the mean of the sorted
+    instantaneous gaps of :func:`angular_separations`: sorting before averaging biases the
+    smallest gap low and the largest high by about the UAVs' swing (keep-out loops move each
+    UAV's bearing back and forth), even when the mean geometry is exact. Meaningful while the
+    UAVs hold their stations (small ``spread`` in :func:`mean_bearings`).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    team : int
+    steps : None, int or slice
+        As in :func:`mean_bearings` (default the last quarter of the run).
+
+    Returns
+    -------
+    (K,) ndarray, deg, ascending, summing to 360
+
+    Notes
+    -----
+    Three UAVs swinging sinusoidally by +-10 degrees about 120-degree stations, out of phase
+    with each other, hold the mean geometry 120, 120, 120 exactly, while their sorted
+    instantaneous gaps average to about 106, 120, 134 (``tests/test_plotting.py``).
+    """
+    bearings, _ = mean_bearings(result, team, steps)
+    b = np.sort(bearings)
+    if b.size < 2:
+        return np.array([360.0])
+    return np.sort(np.diff(np.append(b, b[0] + 360.0)))
+
+
+def threat_clearances(result, scenario=None) -> list[dict]:
+    """How close any UAV came to each threat of the scenario.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    scenario : Scenario, optional
+        Default ``result.scenario`` (the threats).
+
+    Returns
+    -------
+    list of dict, one per threat, in the scenario's order
+        ``distance`` (m), ``kappa`` (m), ``ratio`` (``distance / kappa``), ``k`` (time
+        index), ``uav`` (UAV index, across teams) and ``team`` (0-based).
+
+    Notes
+    -----
+    The threat factor of paper eq. (19), ``1 - exp(-r / kappa)``, is 0.63 at ``r = kappa``,
+    0.86 at ``2 kappa`` and 0.95 at ``3 kappa``: a threat whose closest approach is many
+    kappa never shaped a path.
+    """
+    scenario = _scenario_of(result, scenario)
+    out = []
+    for threat in scenario.threats:
+        d = np.linalg.norm(result.positions - np.asarray(threat.center), axis=-1)  # (T, U)
+        k, u = np.unravel_index(int(np.argmin(d)), d.shape)
+        dist = float(d[k, u])
+        out.append(
+            {"distance": dist, "kappa": float(threat.kappa), "ratio": dist / float(threat.kappa),
+             "k": int(k), "uav": int(u), "team": int(result.team_of_uav[u])}
+        )
+    return out
 
 
 def closest_approach(result, teams: tuple[int, int] | None = None) -> dict:

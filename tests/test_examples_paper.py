@@ -77,3 +77,16 @@ def test_paper_fig2_command_line(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "fig2.png").is_file() and (tmp_path / "fig2_paths.png").is_file()
+
+
+def test_paper_threats_runs_end_to_end(tmp_path, capsys):
+    example = load_example("paper_threats")
+    out = example.main(show=False, steps=30, out_dir=tmp_path, seeds=(0, 1))
+    assert [Path(p).name for p in out["files"]] == ["threats.png"]
+    assert_images(out["files"])
+    assert len(out["rows"]) == 4 * 3  # four scenarios, three threats each
+    for row in out["rows"]:
+        assert row["kappa"] in (500.0, 2000.0) and 0 < row["ratio_min"] <= row["ratio_max"]
+        assert row["ratio_min"] <= row["distance"] / row["kappa"] <= row["ratio_max"]  # of seed 0
+    printed = capsys.readouterr().out
+    assert out["table"] in printed and out["table"].count("\n") == 2 + 4 * 3 - 1

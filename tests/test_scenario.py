@@ -356,7 +356,7 @@ def test_examples_share_one_geometry(examples):
 
 
 def test_example_geometry_as_designed(examples):
-    """Paths cross, starts 35-45 km out, guesses a few km off, threats a few km off the routes."""
+    """Paths cross, starts 35-45 km out, guesses a few km off, threats clear of starts and circles."""
     s = examples["fig1a_sc_sc"]
     starts = [t.uav_positions.mean(axis=0) for t in s.teams]
     ends = [t.emitter for t in s.teams]
@@ -370,15 +370,13 @@ def test_example_geometry_as_designed(examples):
     # the two straight routes (centroid -> emitter) intersect inside both segments
     a, b = np.linalg.solve(np.column_stack([ends[0] - starts[0], starts[1] - ends[1]]), starts[1] - starts[0])
     assert 0.2 < a < 0.8 and 0.2 < b < 0.8
-    # every threat lies 1-5 km beside one of the routes, between start and emitter
-    for center in s.threat_centers:
-        offsets = []
-        for start, end in zip(starts, ends):
-            d = (end - start) / np.hypot(*(end - start))
-            along = (center - start) @ d / np.hypot(*(end - start))
-            if 0 < along < 1:
-                offsets.append(abs(d[0] * (center - start)[1] - d[1] * (center - start)[0]))
-        assert offsets and 1e3 < min(offsets) < 5e3
+    # The threats shape the approach, not the start or the circling: each lies more than
+    # 3 kappa from every start and every hard circle. That the paths meet them (1-4 kappa)
+    # is a closed-loop claim, tested in tests/test_paper_claims.py.
+    for center, kappa in zip(s.threat_centers, s.threat_kappas):
+        assert np.hypot(*(s.uav_positions - center).T).min() > 3 * kappa
+        for team in s.teams:
+            assert np.hypot(*(center - team.emitter)) - team.hard_radius > 3 * kappa
 
 
 def test_docs_example_loads(tmp_path):
@@ -683,7 +681,7 @@ def test_to_dict_is_plain_base_units(examples):
     assert team["emitter"] == [0.0, 0.0] and team["hard_radius"] == 5000.0
     assert team["uav_positions"][0] == [35000.0, 19000.0] and team["sensors"] == ["SC", "SC", "AOA"]
     assert d["noise"]["sigma_aoa"] == pytest.approx(2 * math.pi * 1e-5 / 180)
-    assert d["threats"][2] == {"center": [14000.0, 4000.0], "kappa": 2000.0}
+    assert d["threats"][2] == {"center": [17500.0, 11500.0], "kappa": 2000.0}
     assert set(d) == {"name", "description", "speed", "dt", "turn_rate_deg", "clearance", "information", "noise", "teams", "threats"}
     assert not any(k.endswith(("_km", "_deg")) for k in team) and "turn_rate_deg" in d
     with pytest.raises(TypeError, match="scenario must be a Scenario"):

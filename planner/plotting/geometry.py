@@ -181,7 +181,8 @@ def mean_angular_separations(result, team: int, steps=None) -> np.ndarray:
     instantaneous gaps of :func:`angular_separations`: sorting before averaging biases the
     smallest gap low and the largest high by about the UAVs' swing (keep-out loops move each
     UAV's bearing back and forth), even when the mean geometry is exact. Meaningful while the
-    UAVs hold their stations (small ``spread`` in :func:`mean_bearings`).
+    UAVs hold their stations (small ``spread`` in :func:`mean_bearings`) or go round the
+    emitter together as a rigid formation (then every mean vector turns by the same angle).
 
     Parameters
     ----------

@@ -160,10 +160,14 @@ def experiments(names=NAMES, seed: int = 0, lengths=LENGTHS, restart_at=RESTART_
     runs = {name: {} for name in names}
     jobs_c = [(name, steps, seed) for name in names for steps in sorted(lengths, reverse=True)]
     jobs_v = [(name, seed, restart_at, restart_steps, window) for name in names]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_continuous, j) for j in jobs_c] + [pool.submit(_variants, j) for j in jobs_v]
-        for f in futures:
-            job, rows, extra = f.result()
+    jobs = [(_continuous, j) for j in jobs_c] + [(_variants, j) for j in jobs_v]
+    if workers == 1:
+        done = (fn(j) for fn, j in jobs)
+    else:
+        pool = ProcessPoolExecutor(max_workers=workers)
+        done = (f.result() for f in [pool.submit(fn, j) for fn, j in jobs])
+    try:
+        for job, rows, extra in done:
             if len(job) == 3:
                 table[job[0]]["continuous"][job[1]] = rows
                 if extra is not None:
@@ -173,6 +177,9 @@ def experiments(names=NAMES, seed: int = 0, lengths=LENGTHS, restart_at=RESTART_
                 table[job[0]]["variants"] = rows
                 runs[job[0]].update(extra)
                 print(f"  {job[0]}: restarted variants done", flush=True)
+    finally:
+        if workers != 1:
+            pool.shutdown(cancel_futures=True)
     return table, runs
 
 

@@ -55,21 +55,37 @@ def test_paper_fig1_runs_end_to_end(tmp_path, capsys):
 
 def test_paper_fig2_runs_end_to_end(tmp_path, capsys):
     example = load_example("paper_fig2")
-    out = example.main(show=False, steps=40, out_dir=tmp_path / "fig2")
+    out = example.main(show=False, steps=40, out_dir=tmp_path / "fig2", runs=2, workers=1)
     assert [Path(p).name for p in out["files"]] == ["fig2.png", "fig2_paths.png"]
     assert_images(out["files"])
     result = out["result"]
-    assert result.steps == 40
+    assert result.steps == 40 and len(out["runs"]) == 2
     for team, changes in out["changes"].items():
         assert changes[0][0] == 0 and all(len(kinds) == 3 for _, kinds in changes)
+    assert out["curves"]["mse"].shape == (41, 2)
+    np.testing.assert_allclose(out["curves"]["mse"], np.mean([r.squared_error for r in out["runs"]], axis=0))
     assert "team 1" in capsys.readouterr().out
+
+
+def test_paper_fig2_one_step_bound_jumps_where_the_cumulative_does_not(tmp_path):
+    """Team 1 changes from SC, SC, AOA to TDOA x3 at k = 484: the one-step CRLB trace jumps
+    several-fold there, the cumulative one (which the estimator of all measurements follows)
+    moves by a few per cent."""
+    example = load_example("paper_fig2")
+    out = example.main(show=False, steps=520, out_dir=tmp_path, runs=2, workers=1)
+    (row,) = [r for r in out["ratios"] if r["team"] == 0]
+    assert row["before"] == ("SC", "SC", "AOA") and row["after"] == ("TDOA",) * 3
+    assert row["instant_jump"] > 2.0 and row["instant_ratio"] > 2.0
+    assert 0.85 < row["crlb_ratio"] < 1.0 and 0.97 < row["crlb_jump"] < 1.0
+    assert 0.85 < row["area_ratio"] < 1.0
+    assert row["mse_ratio_lo"] <= row["mse_ratio"] <= row["mse_ratio_hi"]
 
 
 def test_paper_fig2_command_line(tmp_path):
     # PYTHONPATH makes the run independent of how uavplan is installed (editable or not).
     env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.run(
-        [sys.executable, str(EXAMPLES / "paper_fig2.py"), "--steps", "5", "--out", str(tmp_path), "--no-show"],
+        [sys.executable, str(EXAMPLES / "paper_fig2.py"), "--steps", "5", "--runs", "2", "--workers", "1", "--out", str(tmp_path), "--no-show"],
         capture_output=True,
         text=True,
         env=env,
@@ -90,3 +106,26 @@ def test_paper_threats_runs_end_to_end(tmp_path, capsys):
         assert row["ratio_min"] <= row["distance"] / row["kappa"] <= row["ratio_max"]  # of seed 0
     printed = capsys.readouterr().out
     assert out["table"] in printed and out["table"].count("\n") == 2 + 4 * 3 - 1
+
+
+def test_paper_geometry_runs_end_to_end(tmp_path, capsys):
+    example = load_example("paper_geometry")
+    out = example.main(
+        show=False, out_dir=tmp_path, lengths=(40, 60), restart_at=50, restart_steps=40, window=20, workers=1, names=("fig1e_mixed",)
+    )
+    assert [Path(p).name for p in out["files"]] == ["geometry.json", "swing.png"]
+    assert_images(out["files"][1:])
+    table = out["table"]["fig1e_mixed"]
+    assert set(table["continuous"]) == {40, 60} and set(table["variants"]) == set(example.VARIANTS)
+    for rows in [*table["continuous"].values(), *table["variants"].values()]:
+        assert [r["team"] for r in rows] == [1, 2]
+        for r in rows:
+            assert sum(r["mean"]) == pytest.approx(360.0) and r["mean_dev"] >= 0 and r["swing"] >= 0
+    # the restarted runs start where the first one stood, with what each variant changes
+    base = example.simulate(example.load_scenario(example.SCENARIOS / "fig1e_mixed.toml"), steps=5, seed=0)
+    s = example.restarted(base, -1, beta=0.0, turn_rate_deg=60.0)
+    np.testing.assert_array_equal(s.uav_positions, base.positions[-1])
+    np.testing.assert_array_equal(s.uav_headings, base.headings[-1])
+    np.testing.assert_array_equal(s.initial_guesses, base.estimates[-1])
+    assert [t.beta for t in s.teams] == [0.0, 0.0] and s.turn_rate_deg == 60.0
+    assert "gaps of the mean bearings" in capsys.readouterr().out

@@ -12,9 +12,10 @@ paper gives none):
 - ``fig1e.png``: team 1 SC, SC, AOA; team 2 TDOA, TDOA, AOA.
 
 It prints the angular separations of every team's UAVs around its emitter at the end of the
-run and averaged over its last quarter. The paper reports equiangular (120 degree) separation
-for SC and TDOA teams, 60 or 120 degrees for AOA teams, and perpendicular bearing lines for the
-mixed teams.
+run and between their mean bearings over its last quarter (the geometry a team holds while
+each UAV swings about its station on the keep-out loops; ``examples/paper_geometry.py``
+measures both). The paper reports equiangular (120 degree) separation for SC and TDOA teams,
+60 or 120 degrees for AOA teams, and perpendicular bearing lines for the mixed teams.
 
 Run ``python examples/paper_fig1.py --steps 4000 --out out/paper_fig1``.
 """
@@ -34,6 +35,7 @@ from planner.plotting import (
     TEAM_COLORS,
     angular_separations,
     closest_approach,
+    mean_angular_separations,
     plot_trajectories,
     save_figure,
 )
@@ -53,11 +55,10 @@ def sensor_mix(scenario) -> str:
 
 
 def separations(result, team: int, last_fraction: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted angular gaps (deg) at the end, and their mean over the last part of the run."""
+    """Sorted angular gaps (deg) at the end, and those between the mean bearings over the last part of the run."""
     n = result.steps + 1
-    first = max(0, int(round(n * (1.0 - last_fraction))))
-    over_time = np.array([angular_separations(result, team, k) for k in range(first, n)])
-    return angular_separations(result, team), over_time.mean(axis=0)
+    first = min(n - 1, max(0, int(round(n * (1.0 - last_fraction)))))
+    return angular_separations(result, team), mean_angular_separations(result, team, slice(first, None))
 
 
 # %% Runs: one myopic closed-loop run per scenario
@@ -133,7 +134,7 @@ def panel_circling(result, team: int, title: str, last_steps: int = 1000):
         0.02,
         "angular gaps around the emitter (deg)\n"
         f"final: {', '.join(f'{g:.0f}' for g in gaps)}\n"
-        f"mean over last quarter: {', '.join(f'{g:.0f}' for g in mean_gaps)}",
+        f"of the mean bearings, last quarter: {', '.join(f'{g:.0f}' for g in mean_gaps)}",
         transform=ax.transAxes,
         fontsize="small",
         bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.9},
@@ -179,7 +180,7 @@ def main(show: bool = True, steps: int = DEFAULT_STEPS, out_dir="out/paper_fig1"
             print(
                 f"  {name:15s} {team.name or f'team {i + 1}'} ({', '.join(team.sensors)}): "
                 f"final {np.round(gaps).astype(int).tolist()}, "
-                f"mean over last quarter {np.round(mean_gaps).astype(int).tolist()}"
+                f"of the mean bearings over the last quarter {np.round(mean_gaps).astype(int).tolist()}"
             )
     print(f"closest approach between the teams in (a): {near['distance']:.0f} m at step {near['k']}")
     for path in files:

@@ -19,7 +19,7 @@ out; an evicted one is rebuilt when it comes back)."""
 SENSOR_KINDS = ("AOA", "TDOA", "SC")
 
 # Minimum number of UAVs of one kind for that kind to contribute any information
-# (NOTES.md: AOA >= 1, TDOA >= 2, SC >= 2).
+# (docs/paper-notes.md: AOA >= 1, TDOA >= 2, SC >= 2).
 MIN_UAVS = {"AOA": 1, "TDOA": 2, "SC": 2}
 
 # A UAV closer than this to the emitter has no defined bearing.

@@ -5,7 +5,7 @@ emitter ``s`` (2 x 1) and the noise vector of :meth:`NoiseModel.as_vector`. Numb
 later, through the compiled functions of :mod:`models.fim`, :mod:`models.objective` and
 :mod:`models.measure`.
 
-Conventions (``NOTES.md``): ``d_j = s - p_j``, bearing ``theta_j = atan2(d_j)``;
+Conventions (``docs/paper-notes.md``): ``d_j = s - p_j``, bearing ``theta_j = atan2(d_j)``;
 TDOA reference = the first TDOA UAV in team order; an SC measurement is the signed, wrapped
 angle between consecutive SC UAVs in team order, ``alpha_m = wrap(theta_{m+1} - theta_m)``.
 """

@@ -10,7 +10,7 @@ Two searches answer the same question, which permissible combination maximises
     for 7), so it refuses teams of more than :data:`EXHAUSTIVE_MAX_UAVS`.
 ``"greedy"``
     A greedy construction on det, then local search with single and pair changes from
-    several starts and an iterated local search, on the closed forms of ``NOTES.md`` (no
+    several starts and an iterated local search, on the closed forms of ``docs/paper-notes.md`` (no
     symbolic work, nothing built per combination). Near-optimal (optimal on every geometry
     of the benchmark), a few milliseconds for 12-20 UAVs, memory quadratic in the team size
     (the pair changes), never ``3^K``.
@@ -62,7 +62,7 @@ class NoPermissibleCombination(ValueError):
 
 
 def is_permissible(sensors: tuple[str, ...]) -> bool:
-    """Every kind used contributes information and the step yields at least 2 measurements (NOTES.md)."""
+    """Every kind used contributes information and the step yields at least 2 measurements (docs/paper-notes.md)."""
     for kind in SENSOR_KINDS:
         if 0 < sensors.count(kind) < MIN_UAVS[kind]:
             return False
@@ -253,7 +253,7 @@ def allocate(
 
     Notes
     -----
-    Paper eq. (21). The greedy method uses the closed forms of ``NOTES.md`` with
+    Paper eq. (21). The greedy method uses the closed forms of ``docs/paper-notes.md`` with
     ``w_j = 1 / var_j``: AOA a sum of rank-one terms ``w_j g_j g_j^T``; TDOA
     ``sum_j w_j u_j u_j^T - m m^T / W`` with ``m = sum_j w_j u_j``, ``W = sum_j w_j`` (which
     does not depend on the reference UAV); SC the same with the bearing gradients ``g_j``
@@ -414,7 +414,7 @@ class _Information:
     """Each UAV's contribution to each kind's sums, ``terms`` (3, K, 7): ``[1, w, w v, w v v^T]``.
 
     ``v`` is the bearing gradient ``g_j`` for AOA and SC, the line-of-sight unit vector
-    ``u_j`` for TDOA; ``w_j`` the inverse variance of the UAV's raw observation (NOTES.md).
+    ``u_j`` for TDOA; ``w_j`` the inverse variance of the UAV's raw observation (docs/paper-notes.md).
     """
 
     def __init__(self, P: np.ndarray, s: np.ndarray, noise_vector: np.ndarray):
@@ -449,7 +449,7 @@ class _Information:
 
 
 def closed_form_fim(uav_positions, sensors, emitter, noise: NoiseModel) -> np.ndarray:
-    """The hybrid FIM from the closed forms of ``NOTES.md`` (what the greedy search evaluates), (2, 2), 1/m^2.
+    """The hybrid FIM from the closed forms of ``docs/paper-notes.md`` (what the greedy search evaluates), (2, 2), 1/m^2.
 
     Equal to :func:`models.hybrid_fim` (tested); no symbolic work.
     """

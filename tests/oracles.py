@@ -1,7 +1,7 @@
 """Independent numpy oracles for the tests of ``models``.
 
 Nothing here imports CasADi or calls into ``models`` beyond :class:`models.NoiseModel` (a
-plain record of five numbers). The formulas are those of ``paper/NOTES.md``:
+plain record of five numbers). The formulas are those of ``docs/paper-notes.md``:
 
 * ``d_j = s - p_j``, ``r_j = ||d_j||``, ``theta_j = atan2(d_j)``, ``u_j = d_j / r_j``,
   ``g_j = [-sin theta_j, cos theta_j] / r_j``;

@@ -1,7 +1,7 @@
 """Allocation for large teams (issue 14): the greedy search against exhaustive search.
 
 The exhaustive search evaluates every permissible combination with the compiled CasADi
-model; the greedy search works on the closed forms of NOTES.md. The closed forms are checked
+model; the greedy search works on the closed forms of docs/paper-notes.md. The closed forms are checked
 against ``models.hybrid_fim`` here, and every quality comparison measures det with
 ``models.hybrid_fim`` too. No timing: speed is ``benchmarks/bench_allocation.py``'s business.
 """
@@ -79,7 +79,7 @@ def test_closed_forms_equal_the_casadi_model(seed):
 
 def test_sc_and_tdoa_information_is_the_same_in_any_team_order():
     """SC angles join consecutive SC UAVs, TDOA differences share the first TDOA UAV: the
-    information of a set of UAVs is the same whatever their team order (NOTES.md), so the
+    information of a set of UAVs is the same whatever their team order (docs/paper-notes.md), so the
     search may treat each kind as a set."""
     rng = np.random.default_rng(4)
     P, s = scattered(rng, 7)
@@ -137,7 +137,7 @@ def test_greedy_moves_pairs_where_single_changes_cannot():
     # The TDOA pair 40 km apart with the emitter between them, the AOA UAVs close by.
     P = np.array([[20e3, 0], [-20e3, 0], [0, 4e3], [3e3, 3e3], [-3e3, 3e3]])
     # The SC pair collinear with the emitter on opposite sides, the AOA UAVs at 90 degrees
-    # (NOTES.md), and the pair not next to each other in team order.
+    # (docs/paper-notes.md), and the pair not next to each other in team order.
     Q = np.array([[10e3, 0], [300, 20e3], [0, 21e3], [-10e3, 0], [-300, 20e3]])
     poor_tdoa = NoiseModel(sigma_aoa=SIGMA_AOA, sigma_tdoa=0.015, sigma_sc=1e-7)
     for X, noise, want in ((P, PAPER, ("TDOA", "TDOA", "AOA", "AOA", "AOA")), (Q, poor_tdoa, ("SC", "AOA", "AOA", "SC", "AOA"))):

@@ -1,4 +1,4 @@
-"""Hybrid FIM of ``models`` against independent numpy oracles (NOTES.md closed forms)."""
+"""Hybrid FIM of ``models`` against independent numpy oracles (docs/paper-notes.md closed forms)."""
 
 import math
 

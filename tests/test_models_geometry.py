@@ -1,4 +1,4 @@
-"""Geometric properties of the hybrid FIM and the optimal geometries of NOTES.md.
+"""Geometric properties of the hybrid FIM and the optimal geometries of docs/paper-notes.md.
 
 The optimal geometries are found by maximising ``log_objective`` over the UAVs' bearings at
 one common range, with the models' own exact gradient (chain rule to the bearings).

@@ -22,7 +22,10 @@ from .geometry import (
     closest_approach,
     cumulative_fim,
     error_ellipse,
+    mean_angular_separations,
+    mean_bearings,
     separation_series,
+    threat_clearances,
 )
 from .maps import animate_trajectories, plot_trajectories
 from .montecarlo import plot_montecarlo
@@ -49,5 +52,8 @@ __all__ = [
     "auto_ellipse_scale",
     "angular_separations",
     "closest_approach",
+    "mean_bearings",
+    "mean_angular_separations",
+    "threat_clearances",
     "METRICS",
 ]

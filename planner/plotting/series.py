@@ -72,7 +72,7 @@ def plot_metrics(
     Notes
     -----
     ``A_1sigma = pi / sqrt(det Phi)`` and ``tr Phi^-1`` of the cumulative FIM at the true
-    emitter (NOTES.md); the squared error ``||s_hat - s||^2`` is of one run, so the bound
+    emitter (docs/paper-notes.md); the squared error ``||s_hat - s||^2`` is of one run, so the bound
     ``tr CRLB`` (dashed in its panel) holds for its mean, not for every sample.
     """
     _check_result(result)

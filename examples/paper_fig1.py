@@ -65,7 +65,7 @@ def separations(result, team: int, last_fraction: float = 0.25) -> tuple[np.ndar
 
 
 def run(name: str, steps: int, seed: int = 0):
-    scenario = load_scenario(SCENARIOS / f"{name}.toml")
+    scenario = load_scenario(SCENARIOS / f"{name}.toml").replace(min_separation=0.0)  # paper mode: soft factors alone
     t0 = time.perf_counter()
     result = simulate(scenario, steps=steps, mode="myopic", seed=seed)
     print(f"{name}: {steps} steps in {time.perf_counter() - t0:.1f} s")

@@ -61,6 +61,12 @@ WINDOW = 1000  # the last steps of a restarted run that are measured
 LENGTHS = (4000, 8000, 16000)
 VARIANTS = ("restart", "turn 60", "beta 0", "no threats", "no collisions", "all off")
 
+
+def paper_mode(name: str):
+    """A shipped scenario as the paper flies it: the soft factors alone (``min_separation = 0``, no safety layer)."""
+    return load_scenario(SCENARIOS / f"{name}.toml").replace(min_separation=0.0)
+
+
 # The optimal sorted gaps of docs/paper-notes.md, per sensor combination (in team order).
 TARGETS = {
     ("SC", "SC", "SC"): ((120.0, 120.0, 120.0),),
@@ -129,13 +135,13 @@ VARIANT_CHANGES = {
 
 def _continuous(job):
     name, steps, seed = job
-    result = simulate(load_scenario(SCENARIOS / f"{name}.toml"), steps=steps, seed=seed)
+    result = simulate(paper_mode(name), steps=steps, seed=seed)
     return job, measure(result, 3 * steps // 4), result if steps == LENGTHS[0] else None
 
 
 def _variants(job):
     name, seed, restart_at, restart_steps, window = job
-    base = simulate(load_scenario(SCENARIOS / f"{name}.toml"), steps=restart_at, seed=seed)
+    base = simulate(paper_mode(name), steps=restart_at, seed=seed)
     out, runs = {}, {}
     for variant in VARIANTS:
         scenario = restarted(base, -1, **dict(VARIANT_CHANGES[variant]))

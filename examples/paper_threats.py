@@ -49,7 +49,7 @@ def clearance_table(steps: int = DEFAULT_STEPS, seeds=(0,), names=NAMES) -> tupl
     """
     rows, results = [], {}
     for name in names:
-        scenario = load_scenario(SCENARIOS / f"{name}.toml")
+        scenario = load_scenario(SCENARIOS / f"{name}.toml").replace(min_separation=0.0)  # paper mode: soft factors alone
         per_seed = []
         for seed in seeds:
             t0 = time.perf_counter()

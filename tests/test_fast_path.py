@@ -23,7 +23,8 @@ def _straightforward(scenario, P, H, S, sensors):
 
 @pytest.mark.parametrize("name", ["fig1a", "fig1d", "fig1e"])
 def test_fast_path_equals_straightforward_path_along_a_run(name, request):
-    scenario = request.getfixturevalue(name)
+    # Paper mode: the safety layer (which the reference does not have) certifies nothing.
+    scenario = request.getfixturevalue(name).replace(min_separation=0.0)
     run = simulate(scenario, steps=1400, seed=0)  # reaches the keep-out circles: both paths exercised
     planner = MyopicPlanner(scenario)
     rng = np.random.default_rng(0)

@@ -50,7 +50,8 @@ def _apart(a, b) -> float:
 
 @pytest.fixture(scope="module")
 def runs(fig1a, fig1d, fig1e):
-    return {name: simulate(sc, steps=STEPS, seed=0) for name, sc in (("a", fig1a), ("d", fig1d), ("e", fig1e))}
+    """The paper's setting: soft factors alone (paper mode, no safety layer)."""
+    return {name: simulate(sc.replace(min_separation=0.0), steps=STEPS, seed=0) for name, sc in (("a", fig1a), ("d", fig1d), ("e", fig1e))}
 
 
 def test_sc_teams_hold_120_degrees(runs):

@@ -148,7 +148,7 @@ def section_quality(args) -> dict:
 
 def _brute_force_det(P, s, noise, prior) -> float:
     """The largest det over every permissible assignment, on the closed forms (numpy, in chunks)."""
-    from planner.allocation import _Information, _det, _information, _permissible_counts
+    from planner.allocation.greedy import _Information, _det, _information, _permissible_counts
 
     info = _Information(P, s, noise.as_vector())
     K = info.K

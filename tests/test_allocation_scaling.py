@@ -19,17 +19,14 @@ from models import NoiseModel, hybrid_fim
 from planner import TABLE_I, Scenario, Team, allocate, permissible_combinations, simulate
 from planner.allocation import (
     AUTO_EXHAUSTIVE_MAX_UAVS,
-    SC,
     SENSOR_KINDS,
     NoPermissibleCombination,
-    _Information,
-    _Search,
-    _feasible,
     auto_method,
     closed_form_fim,
     first_combination,
     is_permissible,
 )
+from planner.allocation.greedy import SC, _feasible, _Information, _Search
 from planner.events import SensorDropout
 
 SIGMA_AOA = 2 * math.pi * 1e-5 / 180
@@ -164,7 +161,7 @@ def test_iterated_local_search_escapes_where_local_search_stops(monkeypatch):
         assert allocate(P, s, FIG2, method="exhaustive") == want
         assert allocate(P, s, FIG2, method="greedy") == want
         with monkeypatch.context() as m:
-            m.setattr("planner.allocation._KICKS", 0)
+            m.setattr("planner.allocation.greedy._KICKS", 0)
             stuck = allocate(P, s, FIG2, method="greedy")
         assert det_of(P, stuck, s, FIG2) < 0.85 * det_of(P, want, s, FIG2)
 

@@ -68,196 +68,19 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenario.geometry import point_segment_distance, polygon_edges, segment_segment_distance, signed_distance
-from ..scenario.layout import layout_of
-from .kinematics import turn_radius, wrap_angle
+from .escape import BUFFER, GPS_SIGMAS, LEFT, RIGHT, SafeStep, _Static, chord_separation, pair_bounds, solve_2sat, turn_centres
+from .kinematics import wrap_angle
+from .proximity import Proximity
+
+__all__ = ["BUFFER", "GPS_SIGMAS", "LEFT", "RIGHT", "SafeStep", "SafetyLayer", "chord_separation", "pair_bounds", "solve_2sat", "turn_centres"]
 
 log = logging.getLogger(__name__)
 
-LEFT, RIGHT = 0, 1
-BUFFER = 1.0  # m kept beyond every limit by the first try
-GPS_SIGMAS = 3.0  # GPS noise of a reported position is covered up to this many sigma
 
-
-def turn_centres(positions, headings, radius: float, max_turn: float) -> tuple[np.ndarray, np.ndarray]:
-    """Loiter-circle centres ``(..., 2, 2)`` (left, right) and offsets ``a = p - c`` of states."""
-    positions = np.asarray(positions, dtype=float)
-    headings = np.asarray(headings, dtype=float)
-    half = 0.5 * max_turn
-    nl = np.stack([-np.sin(headings + half), np.cos(headings + half)], axis=-1)
-    nr = np.stack([-np.sin(headings - half), np.cos(headings - half)], axis=-1)
-    offsets = np.stack([-radius * nl, radius * nr], axis=-2)
-    return positions[..., None, :] - offsets, offsets
-
-
-def chord_separation(p0u, p1u, p0v, p1v) -> np.ndarray:
-    """Closest approach of two points moving linearly along their chords over one step."""
-    r0 = np.asarray(p0u, dtype=float) - np.asarray(p0v, dtype=float)
-    dr = (np.asarray(p1u, dtype=float) - p0u) - (np.asarray(p1v, dtype=float) - p0v)
-    dd = np.sum(dr * dr, axis=-1)
-    t = np.clip(-np.sum(r0 * dr, axis=-1) / np.maximum(dd, 1e-300), 0.0, 1.0)
-    return np.linalg.norm(r0 + t[..., None] * dr, axis=-1)
-
-
-def pair_bounds(cu, au, cv, av, radius: float) -> np.ndarray:
-    """``(..., 2, 2)`` lower bounds on the lockstep escape distance of two UAVs, by side of each.
-
-    ``cu, au`` (..., 2, 2): centres and offsets of UAV u per side; likewise v. Same side:
-    ``|c_u - c_v| - |a_u - a_v|``; opposite sides: ``|c_u - c_v| - 2 R``.
-    """
-    dc = np.linalg.norm(cu[..., :, None, :] - cv[..., None, :, :], axis=-1)
-    da = np.linalg.norm(au[..., :, None, :] - av[..., None, :, :], axis=-1)
-    same = np.eye(2, dtype=bool)
-    return np.where(same, dc - da, dc - 2.0 * radius)
-
-
-def solve_2sat(n: int, allowed_unary: np.ndarray, forbidden_pairs) -> np.ndarray | None:
-    """A choice of side (0 or 1) for ``n`` UAVs meeting every clause, or None if there is none.
-
-    ``allowed_unary`` (n, 2) bool: the sides each UAV may take; ``forbidden_pairs``: an
-    iterable of ``(u, a, v, b)``, "not (u takes a and v takes b)". Literal ``2u + a`` means
-    "u takes side a"; the implication graph's strongly connected components (Tarjan, no
-    recursion) decide satisfiability, and the reverse topological order gives a model.
-    """
-    graph: list[list[int]] = [[] for _ in range(2 * n)]
-
-    def clause(x: int, y: int) -> None:  # x or y
-        graph[x ^ 1].append(y)
-        graph[y ^ 1].append(x)
-
-    for u in range(n):
-        for a in (0, 1):
-            if not allowed_unary[u, a]:
-                clause(2 * u + (1 - a), 2 * u + (1 - a))
-    for u, a, v, b in forbidden_pairs:
-        clause(2 * u + (1 - a), 2 * v + (1 - b))
-    index = [-1] * (2 * n)
-    low = [0] * (2 * n)
-    comp = [-1] * (2 * n)
-    on_stack = [False] * (2 * n)
-    stack: list[int] = []
-    counter = 0
-    n_comp = 0
-    for root in range(2 * n):
-        if index[root] != -1:
-            continue
-        work = [(root, 0)]
-        while work:
-            node, i = work.pop()
-            if i == 0:
-                index[node] = low[node] = counter
-                counter += 1
-                stack.append(node)
-                on_stack[node] = True
-            if i < len(graph[node]):
-                work.append((node, i + 1))
-                nxt = graph[node][i]
-                if index[nxt] == -1:
-                    work.append((nxt, 0))
-                elif on_stack[nxt]:
-                    low[node] = min(low[node], index[nxt])
-                continue
-            if low[node] == index[node]:
-                while True:
-                    w = stack.pop()
-                    on_stack[w] = False
-                    comp[w] = n_comp
-                    if w == node:
-                        break
-                n_comp += 1
-            if work:
-                parent = work[-1][0]
-                low[parent] = min(low[parent], low[node])
-    sides = np.zeros(n, dtype=int)
-    for u in range(n):
-        if comp[2 * u] == comp[2 * u + 1]:
-            return None
-        # Tarjan numbers components in reverse topological order: take the later literal.
-        sides[u] = 0 if comp[2 * u] < comp[2 * u + 1] else 1
-    return sides
-
-
-@dataclass(frozen=True)
-class _Tier:
-    static: np.ndarray  # (U,) m kept beyond zones, hard threat circles and the operating area
-    pair: np.ndarray  # (U,) m each UAV adds to min_separation
-    keep_out: float  # m kept beyond the keep-out radius by the committed disk
-
-
-@dataclass
-class _Near:
-    """Per UAV, the static obstacles within a step's reach; and the pairs within reach."""
-
-    zones: list  # per UAV, indices of near no-fly zones
-    threats: np.ndarray  # (U, T) bool, near hard threat circles
-    area: np.ndarray  # (U,) bool, near the operating area's boundary
-    keep_out: np.ndarray  # (U,) bool, near its team's keep-out circle
-    pairs: list
-
-    @classmethod
-    def empty(cls, U: int, n_threats: int = 0) -> "_Near":
-        return cls([[] for _ in range(U)], np.zeros((U, n_threats), dtype=bool), np.zeros(U, dtype=bool), np.zeros(U, dtype=bool), [])
-
-    @property
-    def static(self) -> np.ndarray:
-        return self.keep_out | self.area | self.threats.any(axis=1) | np.array([bool(z) for z in self.zones])
-
-
-@dataclass
-class _Static:
-    """Clearances of candidate steps from static obstacles, unbuffered: keep-out apart from the rest.
-
-    ``chord``: over the step; ``end``: at its end; ``disk``: of each loiter disk (n, 2) of
-    the state it leads to. A tier subtracts its buffers (:meth:`slacks`).
-    """
-
-    chord_ko: np.ndarray
-    chord_static: np.ndarray
-    end_ko: np.ndarray
-    end_static: np.ndarray
-    disk_ko: np.ndarray
-    disk_static: np.ndarray
-
-    @classmethod
-    def clear(cls, n: int) -> "_Static":
-        inf1, inf2 = np.full(n, np.inf), np.full((n, 2), np.inf)
-        return cls(inf1, inf1, inf1, inf1, inf2, inf2)
-
-    def slacks(self, u: int, tier: "_Tier") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        b = tier.static[u]
-        return (np.minimum(self.chord_ko, self.chord_static - b), np.minimum(self.end_ko, self.end_static - b),
-                np.minimum(self.disk_ko - tier.keep_out, self.disk_static - b))
-
-
-@dataclass(frozen=True, eq=False)
-class SafeStep:
-    """A certified step of every UAV.
-
-    Attributes
-    ----------
-    positions : (U, 2) ndarray, m
-        Waypoints, one step length from the current positions.
-    headings : (U,) ndarray, rad
-    changed : (U,) bool ndarray
-        UAVs whose proposed heading the layer replaced.
-    unsafe : (U,) bool ndarray
-        UAVs for which no admissible heading existed (best effort taken instead).
-    admissible : bool
-        The proposal was admissible as a whole (nothing changed, nothing unsafe).
-    """
-
-    positions: np.ndarray
-    headings: np.ndarray
-    changed: np.ndarray
-    unsafe: np.ndarray
-    admissible: bool
-
-
-class SafetyLayer:
+class SafetyLayer(Proximity):
     """Certifies steps of a scenario's UAVs (see the module docstring for the guarantee).
 
     Parameters
@@ -271,33 +94,11 @@ class SafetyLayer:
     """
 
     def __init__(self, scenario, keep_out_margin: float | None = None, n_candidates: int = 64):
-        lay = layout_of(scenario)
-        self.layout = lay
-        self.L, self.phi = lay.step_length, lay.max_turn
-        self.R = turn_radius(self.L, self.phi)
-        self.s = float(scenario.min_separation)
-        self.keep_out_margin = self.L if keep_out_margin is None else float(keep_out_margin)
+        super().__init__(scenario, keep_out_margin)
         self.enforcing = bool(scenario.guarantees)
-        self.zones = [z.vertices for z in scenario.no_fly_zones]
-        self._zone_edges = [polygon_edges(z) for z in self.zones]
-        self.zone_names = [z.label(i) for i, z in enumerate(scenario.no_fly_zones)]
-        self._zone_hull = [(z.mean(axis=0), float(np.max(np.linalg.norm(z - z.mean(axis=0), axis=1)))) for z in self.zones]
-        hard = [t for t in scenario.threats if t.hard_radius]
-        self.threat_centers = np.array([t.center for t in hard], dtype=float).reshape(-1, 2)
-        self.threat_radii = np.array([t.hard_radius for t in hard], dtype=float)
-        self.area = scenario.operating_area
-        self._area_edges = polygon_edges(self.area) if self.area is not None else None
         self.offsets = np.linspace(-self.phi, self.phi, 2 * (n_candidates // 2) + 1)
-        # Beyond these distances nothing can become active within a step, whatever the headings.
-        self.static_reach = 2.0 * self.R + 2.0 * self.L + BUFFER
-        self.pair_reach = 4.0 * self.R + 2.0 * self.L + self.s + 2.0 * BUFFER
         self._sides: np.ndarray | None = None
         self._sides_state: tuple[np.ndarray, np.ndarray] | None = None
-        self._cache: tuple | None = None  # (positions, estimates, budget) of the last distance check
-        self._ones: np.ndarray | None = None
-        self._plain_tiers: tuple | None = None
-        self._empty: _Near | None = None
-        self._false: np.ndarray | None = None
         self.warned = False
 
     def reset(self) -> None:
@@ -396,8 +197,6 @@ class SafetyLayer:
                 return np.where(np.asarray(sides) == LEFT, 1.0, -1.0)
         return None
 
-    # ------------------------------------------------------------------ checks
-
     def _inputs(self, positions, headings, proposed, estimates, active, proposed_positions=None):
         P = np.asarray(positions, dtype=float)
         H = np.asarray(headings, dtype=float)
@@ -417,166 +216,6 @@ class SafetyLayer:
         else:
             P1 = np.asarray(proposed_positions, dtype=float)
         return P, H, Psi, S, act, P1
-
-    def _all_active(self, U: int) -> np.ndarray:
-        if self._ones is None or self._ones.shape[0] != U:
-            self._ones = np.ones(U, dtype=bool)
-        return self._ones
-
-    def _tiers(self, U: int, gps_sigma) -> tuple[_Tier, _Tier]:
-        if gps_sigma is None and self._plain_tiers is not None and self._plain_tiers[0].static.shape[0] == U:
-            return self._plain_tiers
-        noise = np.zeros(U) if gps_sigma is None else GPS_SIGMAS * np.asarray(gps_sigma, dtype=float)
-        first = _Tier(static=BUFFER + noise, pair=0.5 * BUFFER + noise, keep_out=self.keep_out_margin)
-        tiers = (first, _Tier(static=np.zeros(U), pair=np.zeros(U), keep_out=0.0))
-        if gps_sigma is None:
-            self._plain_tiers = tiers
-        return tiers
-
-    def _team(self, u: int) -> int:
-        return int(self.layout.team_of_uav[u])
-
-    def _near(self, P, S, act, tier: _Tier) -> "_Near":
-        """What may become active within a step: each UAV's near obstacles, and the near pairs.
-
-        A UAV farther than ``2 R + 2 L`` (plus buffers) from an obstacle cannot reach it, nor
-        can any of its loiter disks, whatever heading it takes; likewise a pair farther
-        apart than ``4 R + 2 L + s``. The distances are cached: a UAV whose nearest
-        obstacle was ``D`` beyond reach stays out of reach until it (and its team's
-        estimate) has moved ``D`` in all.
-        """
-        U = P.shape[0]
-        lay = self.layout
-        team = lay.team_of_uav
-        idx = np.flatnonzero(act)
-        reach = self.static_reach + tier.static
-        cache = self._cache
-        plain = not np.any(tier.static - BUFFER)  # no GPS widening: the cache applies
-        if cache is not None and plain and cache[0].shape == P.shape and np.array_equal(cache[4], act):
-            P_ref, S_ref, budget, pair_budget = cache[:4]  # S_ref: (U, 2), each UAV's team estimate when checked
-            moved = np.hypot(*(P - P_ref).T) + np.hypot(*(S[team] - S_ref).T)
-            if np.all(moved < budget) and 2.0 * moved.max() < pair_budget:
-                return self._nothing_near(U)
-        near = _Near.empty(U, self.threat_radii.size)
-        budget = np.full(U, np.inf)  # lost UAVs never need a check
-        if idx.size:
-            ko = np.hypot(*(P[idx] - S[team[idx]]).T) - lay.hard_radii[team[idx]] - self.keep_out_margin - reach[idx]
-            near.keep_out[idx] = ko < 0
-            clear = ko
-            for z, ((centre, radius), Z) in enumerate(zip(self._zone_hull, self.zones)):
-                gap = np.hypot(*(P[idx] - centre).T) - radius - reach[idx]
-                close = gap < 0
-                if close.any():
-                    gap[close] = signed_distance(P[idx[close]], Z, self._zone_edges[z]) - reach[idx[close]]
-                for u in idx[gap < 0]:
-                    near.zones[u].append(z)
-                clear = np.minimum(clear, gap)
-            if self.threat_radii.size:
-                d = np.hypot(*(P[idx, None, :] - self.threat_centers[None]).transpose(2, 0, 1)) - self.threat_radii[None] - reach[idx, None]
-                near.threats[idx] = d < 0
-                clear = np.minimum(clear, d.min(axis=1))
-            if self.area is not None:
-                d = -signed_distance(P[idx], self.area, self._area_edges) - reach[idx]
-                near.area[idx] = d < 0
-                clear = np.minimum(clear, d)
-            budget[idx] = np.maximum(clear, 0.0)
-        pair_budget = np.inf
-        if self.s > 0 and idx.size > 1:
-            D = np.hypot(*(P[idx, None, :] - P[None, idx, :]).transpose(2, 0, 1))
-            gap = D - (self.pair_reach + tier.pair[idx][:, None] + tier.pair[idx][None, :])
-            a, b = np.nonzero(np.triu(gap < 0, 1))
-            near.pairs = [(int(idx[i]), int(idx[j])) for i, j in zip(a, b)]
-            # Pairs stay out of reach until two UAVs together have moved their smallest gap.
-            pair_budget = 0.0 if near.pairs else float(gap[np.triu_indices(idx.size, 1)].min())
-        if plain:
-            self._cache = (P.copy(), S[team].copy(), budget, pair_budget, act if act is self._ones else act.copy())
-        return near
-
-    def _near_uncached(self, P, S, act, tier: _Tier) -> "_Near":
-        """:meth:`_near` for a state other than the flown one (the distance cache is kept as it is)."""
-        cache = self._cache
-        self._cache = None
-        try:
-            return self._near(P, S, act, tier)
-        finally:
-            self._cache = cache
-
-    def _quick_far(self, P, S, act) -> bool:
-        """Whether, by the distance cache alone, nothing is within reach (few array operations)."""
-        cache = self._cache
-        if cache is None or cache[0].shape != P.shape or (act is not cache[4] and not np.array_equal(act, cache[4])):
-            return False
-        d = P - cache[0]
-        e = S[self.layout.team_of_uav] - cache[1]
-        moved = np.sqrt(np.einsum("ij,ij->i", d, d)) + np.sqrt(np.einsum("ij,ij->i", e, e))
-        return bool((moved < cache[2]).all()) and 2.0 * float(moved.max()) < cache[3]
-
-    def _no(self, U: int) -> np.ndarray:
-        """A read-only all-False (U,) array (shared: nothing changed, nothing unsafe)."""
-        if self._false is None or self._false.shape[0] != U:
-            self._false = np.zeros(U, dtype=bool)
-            self._false.setflags(write=False)
-        return self._false
-
-    def _nothing_near(self, U: int) -> "_Near":
-        if self._empty is None or self._empty.keep_out.shape[0] != U:
-            self._empty = _Near.empty(U, self.threat_radii.size)
-        return self._empty
-
-    def _static(self, u: int, p0, P1, C, S, near: "_Near") -> "_Static":
-        """UAV ``u``'s clearances from its near static obstacles, before any buffer, m (< 0: violated).
-
-        For candidate chords from ``p0`` (2,) to ``P1`` (n, 2), their ends, and loiter disks
-        centred at ``C`` (n, 2, 2). Where the start is farther from an obstacle than a step,
-        no chord can reach it and that distance less a step (a lower bound) stands for the
-        exact chord test.
-        """
-        team = self._team(u)
-        n = P1.shape[0]
-        out = _Static.clear(n)
-        flat = C.reshape(-1, 2)
-        if near.keep_out[u]:
-            d = self.layout.hard_radii[team]
-            P0 = np.broadcast_to(p0, (n, 2))
-            out.chord_ko = point_segment_distance(S[team][None], P0, P1)[0] - d
-            out.end_ko = np.hypot(*(P1 - S[team]).T) - d
-            out.disk_ko = (np.hypot(*(flat - S[team]).T) - (d + self.R)).reshape(n, 2)
-        static = [(self.zones[z], self._zone_edges[z], 1.0) for z in near.zones[u]]
-        if near.area[u]:
-            static.append((self.area, self._area_edges, -1.0))  # inside is where to be
-        for V, edges, sign in static:
-            start = sign * float(signed_distance(p0[None], V, edges)[0])
-            end = sign * signed_distance(P1, V, edges)
-            if start - self.L >= 0:
-                chord = np.full(n, start - self.L)
-            else:
-                gap = segment_segment_distance(np.broadcast_to(p0, (n, 2)), P1, *edges).min(axis=1)
-                crosses = (gap <= 0.0) | (start < 0) | (end < 0)
-                chord = np.where(crosses, np.minimum(np.minimum(start, end), -1e-3), gap)
-            out.chord_static = np.minimum(out.chord_static, chord)
-            out.end_static = np.minimum(out.end_static, end)
-            disk = sign * signed_distance(flat, V, edges) - self.R
-            out.disk_static = np.minimum(out.disk_static, disk.reshape(n, 2))
-        if near.threats[u].any():
-            sel = near.threats[u]
-            centres, radii = self.threat_centers[sel], self.threat_radii[sel]
-            P0 = np.broadcast_to(p0, (n, 2))
-            out.chord_static = np.minimum(out.chord_static, (point_segment_distance(centres, P0, P1) - radii[:, None]).min(axis=0))
-            out.end_static = np.minimum(out.end_static, (np.hypot(*(P1[:, None, :] - centres[None]).transpose(2, 0, 1)) - radii[None]).min(axis=1))
-            d = np.hypot(*(flat[:, None, :] - centres[None]).transpose(2, 0, 1)) - radii[None] - self.R
-            out.disk_static = np.minimum(out.disk_static, d.min(axis=1).reshape(n, 2))
-        return out
-
-    def _keep_out_fails(self, P0, P1, Psi, S, uavs) -> np.ndarray:
-        """Paper mode: chords into a keep-out circle, or states with no clear loiter disk (no margin)."""
-        teams = self.layout.team_of_uav[uavs]
-        centres, _ = turn_centres(P1, Psi, self.R, self.phi)
-        d = self.layout.hard_radii[teams]
-        disk = np.linalg.norm(centres - S[teams][:, None, :], axis=-1).max(axis=1) - (d + self.R)
-        e = P1 - P0
-        t = np.clip(np.sum((S[teams] - P0) * e, axis=1) / np.maximum(np.sum(e * e, axis=1), 1e-300), 0.0, 1.0)
-        chord = np.hypot(*(P0 + t[:, None] * e - S[teams]).T) - d
-        return (disk < 0) | (chord < 0)
 
     def _admissible(self, P, H, P1, Psi, S, act, near, tiers) -> tuple[bool, np.ndarray | None]:
         """Whether the joint step is admissible (by the first of ``tiers`` it meets); the sides that make its new state safe."""

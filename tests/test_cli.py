@@ -667,3 +667,18 @@ def test_montecarlo_workers_end_when_their_parent_is_killed(tmp_path, mode):
     finally:
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(proc.pid, signal.SIGKILL)  # the group this test started, if anything is left
+
+
+def test_run_horizon_with_the_solver_options(tmp_path):
+    """--solver, --circle-horizon reach the planner; the result says which solver planned."""
+    proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "4", "--horizon", "6",
+                   "--solver", "ipopt", "--circle-horizon", "3", "--out", str(tmp_path / "ip"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    from planner import SimulationResult
+
+    result = SimulationResult.load(tmp_path / "ip")
+    assert result.metadata["solver"] == "ipopt" and result.metadata["horizon"] == 6 and result.metadata["jit"] is False
+    bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "4", "--horizon", "6",
+                  "--circle-horizon", "8", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "--circle-horizon (8) must not exceed --horizon (6)" in bad.stderr
+    assert not (tmp_path / "bad" / "result.npz").exists()

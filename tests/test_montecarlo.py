@@ -272,3 +272,14 @@ def test_horizon_campaign_is_identical_on_one_or_two_processes():
     for a, b in zip(one.runs, two.runs):
         np.testing.assert_array_equal(a.positions, b.positions)
         assert a.solver_status.tolist() == b.solver_status.tolist()
+
+
+def test_horizon_options_reach_every_run_and_are_checked_first():
+    scenario = load_scenario(ROOT / "examples" / "scenarios" / "fig1a_sc_sc.toml")
+    summary = montecarlo(scenario, runs=2, steps=3, seed=2, mode="horizon", horizon=4, workers=1, figure=False,
+                         horizon_options={"solver": "ipopt", "circle_horizon": 2})
+    assert [r.metadata["solver"] for r in summary.runs] == ["ipopt", "ipopt"]
+    with pytest.raises(ValueError, match="circle_horizon"):
+        montecarlo(scenario, runs=2, steps=3, mode="horizon", horizon=4, workers=1, horizon_options={"circle_horizon": 9})
+    with pytest.raises(ValueError, match="horizon_options must not hold 'horizon'"):
+        montecarlo(scenario, runs=2, steps=3, mode="horizon", horizon=4, workers=1, horizon_options={"horizon": 9})

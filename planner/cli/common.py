@@ -275,9 +275,21 @@ def _report_result(result, label: str) -> list[str]:
     return lines
 
 
+def _horizon_planner(scenario, args):
+    """The horizon planner the command line asks for (``--horizon``, ``--solver``, ``--jit``, ``--circle-horizon``)."""
+    from ..steering import RecedingHorizonPlanner
+
+    circle = getattr(args, "circle_horizon", None)
+    if circle is not None and circle > args.horizon:
+        raise UsageError(f"--circle-horizon ({circle}) must not exceed --horizon ({args.horizon})")
+    return RecedingHorizonPlanner(scenario, horizon=args.horizon, gradient=args.gradient, solver=getattr(args, "solver", "fatrop"),
+                                  jit=bool(getattr(args, "jit", False)), circle_horizon=circle)
+
+
 def _simulate(scenario, args, mode: str, description: str):
     from ..closed_loop import simulate
 
+    planner = _horizon_planner(scenario, args) if mode == "horizon" else None
     with _progress(args.steps + 1, description, args.quiet) as callback:
         return simulate(
             scenario,
@@ -286,6 +298,7 @@ def _simulate(scenario, args, mode: str, description: str):
             seed=args.seed,
             gradient=args.gradient,
             horizon=args.horizon,
+            planner=planner,
             progress=_step_callback(callback),
         )
 

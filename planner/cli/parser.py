@@ -178,6 +178,13 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
     parser.add_argument("--steps", type=_nonnegative_int, default=steps, metavar="N", help=f"planning steps (default: {steps})")
     parser.add_argument("--seed", type=_nonnegative_int, default=0, metavar="S", help="seed of the measurement noise (default: 0)")
     parser.add_argument("--horizon", type=_positive_int, default=20, metavar="H", help="horizon length of the horizon planner (default: 20)")
+    parser.add_argument("--solver", choices=("fatrop", "ipopt"), default="fatrop",
+                        help="solver of the horizon NLP: fatrop on the stage-wise form, or IPOPT on the lifted form (default: fatrop)")
+    parser.add_argument("--jit", action="store_true",
+                        help="compile the horizon NLP's callbacks with the C compiler (fatrop; once per NLP structure, cached on disk; "
+                             "the first compilation takes minutes)")
+    parser.add_argument("--circle-horizon", type=_positive_int, default=None, metavar="N",
+                        help="plan N nodes instead of H while every UAV circles near its keep-out circle (default: always H)")
     parser.add_argument(
         "--gradient",
         choices=("exact", "finite-difference"),

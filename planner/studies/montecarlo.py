@@ -118,21 +118,34 @@ _PLANNERS: dict[tuple, tuple[Scenario, object]] = {}
 _CACHE_SIZE = 4
 
 
-def _planner_for(scenario_toml: str, mode: str, horizon: int, gradient: str):
+def _planner_for(scenario_toml: str, mode: str, horizon: int, gradient: str, options: tuple = ()):
     """The scenario and planner for a task, built once per worker process (call under the lock)."""
-    key = (hashlib.sha256(scenario_toml.encode()).hexdigest(), mode, horizon, gradient)
+    key = (hashlib.sha256(scenario_toml.encode()).hexdigest(), mode, horizon, gradient, options)
     cached = _PLANNERS.get(key)
     if cached is None:
         scenario = scenario_from_dict(_toml_loads(scenario_toml), source="<campaign scenario>")
         if mode == "myopic":
             planner = MyopicPlanner(scenario, gradient=gradient)
         else:
-            planner = RecedingHorizonPlanner(scenario, horizon=horizon, gradient=gradient)
+            planner = RecedingHorizonPlanner(scenario, horizon=horizon, gradient=gradient, **dict(options))
         while len(_PLANNERS) >= _CACHE_SIZE:
             _PLANNERS.pop(next(iter(_PLANNERS)))
         cached = _PLANNERS[key] = (scenario, planner)
         log.debug("built a %s planner in process %d", mode, os.getpid())
     return cached
+
+
+def _horizon_options(scenario, horizon: int, gradient: str, options) -> tuple:
+    """``options`` as sorted plain pairs, checked by building a planner here (errors before any run)."""
+    if options is None:
+        return ()
+    if not isinstance(options, dict):
+        raise TypeError(f"horizon_options must be a dict, got {type(options).__name__}")
+    for key in ("horizon", "gradient"):
+        if key in options:
+            raise ValueError(f"horizon_options must not hold {key!r}: pass {key}= to montecarlo()")
+    RecedingHorizonPlanner(scenario, horizon=horizon, gradient=gradient, **options)
+    return tuple(sorted(options.items()))
 
 
 def _toml_loads(text: str) -> dict:
@@ -153,13 +166,14 @@ class _Task:
     steps: int
     horizon: int
     gradient: str
+    horizon_options: tuple = ()  # sorted (name, value) pairs of RecedingHorizonPlanner options
 
 
 def _run_task(task: _Task) -> SimulationResult:
     """Run one seeded simulation (module level: pickled by reference)."""
     seed = run_seed(task.entropy, task.spawn_key, task.run)
     with _RUN_LOCK:
-        scenario, planner = _planner_for(task.scenario_toml, task.mode, task.horizon, task.gradient)
+        scenario, planner = _planner_for(task.scenario_toml, task.mode, task.horizon, task.gradient, task.horizon_options)
         if hasattr(planner, "reset"):
             planner.reset()  # a run must not warm-start from the previous run in this process
         result = simulate(
@@ -183,8 +197,8 @@ def _run_task(task: _Task) -> SimulationResult:
 
 
 
-def _campaign_identity(scenario_toml: str, mode, steps, seq: np.random.SeedSequence, horizon, gradient) -> dict:
-    return {
+def _campaign_identity(scenario_toml: str, mode, steps, seq: np.random.SeedSequence, horizon, gradient, options=()) -> dict:
+    identity = {
         "scenario_sha256": hashlib.sha256(scenario_toml.encode()).hexdigest(),
         "mode": mode,
         "steps": steps,
@@ -193,6 +207,9 @@ def _campaign_identity(scenario_toml: str, mode, steps, seq: np.random.SeedSeque
         "horizon": horizon if mode == "horizon" else None,
         "gradient": gradient,
     }
+    if options and mode == "horizon":  # only when given: campaigns begun before the options resume
+        identity["horizon_options"] = {k: v for k, v in options}
+    return identity
 
 
 def _identity_id(identity: dict) -> str:
@@ -325,6 +342,7 @@ def montecarlo(
     out_dir: str | os.PathLike | None = None,
     horizon: int = 20,
     gradient: str = "exact",
+    horizon_options: dict | None = None,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     target_area: float = DEFAULT_TARGET_AREA,
@@ -353,6 +371,9 @@ def montecarlo(
         are written at the end.
     horizon : int
         Horizon length of the horizon mode.
+    horizon_options : dict, optional
+        Further options of the horizon mode's :class:`~planner.steering.RecedingHorizonPlanner`
+        (plain values: ``solver``, ``jit``, ``circle_horizon``, ...).
     gradient : {"exact", "finite-difference"}
     workers : int, optional
         Local processes when ``executor`` is None (default: the CPUs this process may use).
@@ -385,7 +406,8 @@ def montecarlo(
     if isinstance(seq.entropy, (list, tuple)) or seq.entropy is None:
         raise ValueError("seed: a SeedSequence with a list of entropy words is not supported; give an int")
     scenario_toml = dump_scenario_toml(scenario)
-    identity = _campaign_identity(scenario_toml, mode, steps, seq, horizon, gradient)
+    options = _horizon_options(scenario, horizon, gradient, horizon_options) if mode == "horizon" else ()
+    identity = _campaign_identity(scenario_toml, mode, steps, seq, horizon, gradient, options)
     campaign_id = _identity_id(identity)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
@@ -403,7 +425,7 @@ def montecarlo(
     resumed = len(results)
     pending = [i for i in range(runs) if i not in results]
     tasks = [
-        _Task(scenario_toml, i, int(seq.entropy), tuple(seq.spawn_key), mode, steps, horizon, gradient) for i in pending
+        _Task(scenario_toml, i, int(seq.entropy), tuple(seq.spawn_key), mode, steps, horizon, gradient, options) for i in pending
     ]
 
     def finished(result: SimulationResult) -> None:

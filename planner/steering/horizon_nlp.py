@@ -283,15 +283,14 @@ def node_states(blocks, step_length: float, P, headings, step_psi) -> tuple[np.n
 
 def step_headings(blocks, headings, node_psi) -> np.ndarray:
     """Per-step headings (span, U) of a node plan (constant turn rate within a node)."""
-    ends = np.cumsum(blocks) - 1
-    out = np.zeros((int(sum(blocks)), node_psi.shape[1]))
-    prev = np.asarray(headings, dtype=float)
-    for k, m in enumerate(blocks):
-        rate = (node_psi[k] - prev) / m
-        start = ends[k] - m + 1
-        out[start : ends[k] + 1] = prev[None, :] + np.arange(1, m + 1)[:, None] * rate[None, :]
-        prev = node_psi[k]
-    return out
+    blocks = np.asarray(blocks)
+    node_psi = np.asarray(node_psi, dtype=float)[: blocks.size]
+    # Each step's node k, its index q = 1..m within the node, the node's start heading and rate.
+    node = np.repeat(np.arange(blocks.size), blocks)
+    q = np.arange(node.size) - (np.cumsum(blocks) - blocks)[node] + 1
+    prev = np.concatenate([np.asarray(headings, dtype=float)[None], node_psi[:-1]])
+    rate = (node_psi - prev) / blocks[:, None]
+    return prev[node] + q[:, None] * rate[node]
 
 
 def pack(problem: _Problem, psi: np.ndarray, pos: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -175,16 +175,24 @@ class StagewiseForm:
             objective, violation = float(f), _violation(np.array(g).ravel(), problem, x, lbx, ubx)
         initial_objective = problem.objective_value(x0, p, "fatrop")
         feasible = violation <= FEASIBILITY_TOL and np.isfinite(objective)
-        start_violation = problem.violation(x0, p, lbx, ubx)
+        # The start's violation, evaluated only where a decision needs it (most solves end
+        # converged and better than their start).
+        start = {}
+
+        def start_violation() -> float:
+            if "v" not in start:
+                start["v"] = problem.violation(x0, p, lbx, ubx)
+            return start["v"]
+
         accepted = status in ACCEPTED and feasible
-        if not accepted and status in SUBOPTIMAL and feasible and (start_violation > FEASIBILITY_TOL or objective >= initial_objective):
+        if not accepted and status in SUBOPTIMAL and feasible and (start_violation() > FEASIBILITY_TOL or objective >= initial_objective):
             # Not converged, but a feasible plan no worse than a feasible start: better than the
             # myopic fallback.
             accepted = True
             status = f"{status} (feasible, accepted)"
         if not accepted and not feasible:
             status = f"{status} (infeasible point)"
-        if accepted and np.isfinite(initial_objective) and objective < initial_objective and start_violation <= FEASIBILITY_TOL:
+        if accepted and np.isfinite(initial_objective) and objective < initial_objective and start_violation() <= FEASIBILITY_TOL:
             x, objective = x0, initial_objective
             status = f"{status} (start kept)"
         return Solution(x, np.zeros(problem.n_x), np.zeros(problem.n_g), status, int(stats.get("iter_count", 0)), solver_time,

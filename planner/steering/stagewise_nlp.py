@@ -168,6 +168,8 @@ class StagewiseNLP:
     detected : dict or None
         What fatrop's structure detection reported (``N``, ``nx``, ``nu``, ``ng``), after the
         first fatrop solve of a planner.
+    memo : dict
+        Bounds computed once per call signature (:meth:`bounds`, :meth:`solver_bounds`).
     build_time : float, s
     """
 
@@ -195,6 +197,7 @@ class StagewiseNLP:
     solvers: dict = field(default_factory=dict)
     jit_libraries: dict = field(default_factory=dict)
     detected: dict | None = None
+    memo: dict = field(default_factory=dict, repr=False)
 
     @property
     def n_x(self) -> int:
@@ -209,7 +212,16 @@ class StagewiseNLP:
         return self.jit_libraries.get(name) is not None
 
     def bounds(self, max_turn: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(lbx, ubx)``: the turn bounds ``|u_k| <= m_{k+1} max_turn``; states are free."""
+        """``(lbx, ubx)``: the turn bounds ``|u_k| <= m_{k+1} max_turn``; states are free.
+
+        Computed once per ``max_turn`` and kept (read-only arrays).
+        """
+        key = ("bounds", float(max_turn))
+        if key not in self.memo:
+            self.memo[key] = _read_only(*self._bounds(max_turn))
+        return self.memo[key]
+
+    def _bounds(self, max_turn: float) -> tuple[np.ndarray, np.ndarray]:
         lbx = np.full(self.n_x, -np.inf)
         ubx = np.full(self.n_x, np.inf)
         c = self.structure["control_scale"]
@@ -284,8 +296,15 @@ class StagewiseNLP:
         """``(lbg, ubg)`` with every inequality tightened by ``backoff`` (scaled rows).
 
         A solver stops with ``g`` within its ``constr_viol_tol`` of the bounds it was given;
-        with ``backoff >= constr_viol_tol`` the returned point meets the true bounds.
+        with ``backoff >= constr_viol_tol`` the returned point meets the true bounds. Computed
+        once per ``backoff`` and kept (read-only arrays).
         """
+        key = ("solver_bounds", float(backoff))
+        if key not in self.memo:
+            self.memo[key] = _read_only(*self._solver_bounds(backoff))
+        return self.memo[key]
+
+    def _solver_bounds(self, backoff: float) -> tuple[np.ndarray, np.ndarray]:
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
         ineq = ~np.array(self.equality)
         lbg[ineq & np.isfinite(lbg)] += backoff
@@ -527,6 +546,12 @@ def build_stagewise(
              U, H, problem.n_x, problem.n_g, problem.build_time)
     return problem
 
+
+
+def _read_only(*arrays) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
 
 
 def _violation(g, nlp: StagewiseNLP, x, lbx=None, ubx=None) -> float:

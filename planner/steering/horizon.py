@@ -399,6 +399,17 @@ class RecedingHorizonPlanner:
         ``sides`` (U,) ``+1`` / ``-1``: the loiter side of each UAV's escape circle at node 1
         (default: the sides the current state is committed to).
         """
+        if sides is None:
+            sides = self.myopic.safety.escape_sides(P, headings, S)
+        return self._with_sides(*self._parameter_base(P, headings, S, priors), sides)
+
+    def _parameter_base(self, P, headings, S, priors) -> tuple[np.ndarray, np.ndarray]:
+        """The parameter vector with the escape radii and sides left zero, and the loiter clearances ``now`` they take.
+
+        Everything but the last ``2 U`` entries (:meth:`_with_sides` fills them in): the start
+        of a solve (the rollout, the lifted information) does not depend on them, so a call
+        builds this once and the sides are chosen after the start is known.
+        """
         lay = self.layout
         terminal = self.terminal_steps if self._fixed_terminal else 3.0 * self.span
         # Normalise each team's information by its prior's scale (or one step's, with no
@@ -413,9 +424,8 @@ class RecedingHorizonPlanner:
         # same share, so they keep the balance they have in the paper's one-step objective.
         weights = planned / np.maximum(planned + gathered, 1e-300)
         prior_block = np.concatenate(list(priors), axis=1)
-        if sides is None:
-            sides = self.myopic.safety.escape_sides(P, headings, S)
-        keep_out, escape = self._escape_radii(P, headings, S, sides)
+        now = self._loiter_clearances(P, headings, S)
+        keep_out = self._keep_out_radii(now)
         # The separation kept by the NLP: the scenario's plus the safety layer's first buffer
         # and a metre for the solver's tolerance, so a converged plan certifies.
         separation = self.min_separation + 2.0 * BUFFER if self.min_separation > 0 else 1e-3
@@ -438,25 +448,41 @@ class RecedingHorizonPlanner:
             np.array([lay.max_turn]),
         ]
         base = np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
-        return np.concatenate([base, self._geometry_p, escape / KM, sides])
+        return np.concatenate([base, self._geometry_p, np.zeros(2 * lay.n_uavs)]), now
 
-    def _escape_radii(self, P, headings, S, sides) -> tuple[np.ndarray, np.ndarray]:
-        """Per UAV, m: the keep-out radius its nodes keep, and the one its node-1 escape circle clears.
+    def _with_sides(self, base, now, sides) -> np.ndarray:
+        """``base`` (from :meth:`_parameter_base`) with the escape radii of ``sides`` and the sides themselves."""
+        U = self.layout.n_uavs
+        p = base.copy()
+        p[-2 * U : -U] = self._escape_radius(now, sides) / KM
+        p[-U:] = sides
+        return p
 
-        Nodes keep the team's keep-out radius plus the planners' margin; the escape circle
+    def _loiter_clearances(self, P, headings, S) -> np.ndarray:
+        """(U, 2) m: how far each UAV's left and right loiter circles now keep from its team's estimate (less half a buffer).
+
+        What the keep-out rows may ask (:meth:`_keep_out_radii`, :meth:`_escape_radius`): nodes
+        keep the team's keep-out radius plus the planners' margin; the node-1 escape circle
         (see :func:`~planner.steering.nlp_geometry.escape_rows`) the radius plus the buffer
         (the safety layer's exact tier). Where the UAV's current loiter circles are already
         closer (the estimate moved), neither asks more than they keep (the escape circle: the
         one on its side; the nodes: the farther one), so that loitering meets the rows and the
         NLP has a solution.
         """
-        lay = self.layout
         safety = self.myopic.safety
         centres, _ = turn_centres(P, headings, safety.R, safety.phi)
-        now = np.linalg.norm(centres - S[lay.team_of_uav][:, None], axis=-1) - safety.R - 0.5 * BUFFER  # (U, 2)
+        return np.linalg.norm(centres - S[self.layout.team_of_uav][:, None], axis=-1) - safety.R - 0.5 * BUFFER
+
+    def _keep_out_radii(self, now) -> np.ndarray:
+        """Per UAV, m: the keep-out radius its nodes keep (``now`` from :meth:`_loiter_clearances`)."""
+        lay = self.layout
+        return np.minimum(lay.hard_radii[lay.team_of_uav] + self.myopic.keep_out_margin, now.max(axis=1))
+
+    def _escape_radius(self, now, sides) -> np.ndarray:
+        """Per UAV, m: the keep-out radius its node-1 escape circle on side ``sides`` clears."""
+        lay = self.layout
         mine = now[np.arange(lay.n_uavs), np.where(np.asarray(sides) > 0, LEFT, RIGHT)]
-        hard = lay.hard_radii[lay.team_of_uav]
-        return np.minimum(hard + self.myopic.keep_out_margin, now.max(axis=1)), np.minimum(hard + BUFFER, mine)
+        return np.minimum(lay.hard_radii[lay.team_of_uav] + BUFFER, mine)
 
     def _rollout(self, P, headings, S, team_sensors) -> np.ndarray:
         """Per-step headings (span, U) of the myopic planner flown over the horizon, estimates held."""
@@ -480,15 +506,17 @@ class RecedingHorizonPlanner:
         constraints = self._constraint_set(P, S)
         problem = self.problem(team_sensors, constraints)
         self._team_sensors_now = team_sensors
-        p = self._parameters(P, headings, S, priors)
+        base, now = self._parameter_base(P, headings, S, priors)
         warm = self.warm_start and self._previous is not None and self._previous[0][1] == constraints
-        x0, lam_x0, lam_g0 = self._form.start(problem, P, headings, S, team_sensors, p, warm)
+        # The start (rollout, lifted information) does not depend on the sides: they are chosen after it.
+        x0, lam_x0, lam_g0 = self._form.start(problem, P, headings, S, team_sensors, base, warm)
         # The escape rows keep node 1's loiter circles on fixed sides: those that make the
         # start's node 1 safe (where the solver starts), else the current state's.
         start_psi, start_pos = self._form.nodes(problem, x0)
         sides = self.myopic.safety.state_sides(start_pos[0], start_psi[0], S)
-        if sides is not None:
-            p = self._parameters(P, headings, S, priors, sides)
+        if sides is None:
+            sides = self.myopic.safety.escape_sides(P, headings, S)
+        p = self._with_sides(base, now, sides)
         form = self._form
         out = form.solve(problem, x0, lam_x0, lam_g0, p)
         self.jit_used = out.jit

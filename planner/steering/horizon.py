@@ -33,13 +33,15 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from models._checks import as_float
+from models._checks import COMPILED_CACHE_SIZE, as_float
 from models.fim import build_fim
 
+from .._kernel import BufferedFunction
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_forms import LiftedForm, StagewiseForm
 from .horizon_nlp import DEFAULT_IPOPT, KM, _all_pairs, _build, default_blocks, pack
@@ -260,6 +262,7 @@ class RecedingHorizonPlanner:
         self._team_sensors_now = None
         self.builds = 0
         self.jit_used = False  # the last solve ran compiled callbacks
+        self._fim_kernels = OrderedDict()  # team sensors -> buffered build_fim
 
     def for_scenario(self, scenario) -> "RecedingHorizonPlanner":
         """A planner of the same settings for another scenario (the closed loop's re-plans after a UAV is lost)."""
@@ -415,7 +418,7 @@ class RecedingHorizonPlanner:
         # Normalise each team's information by its prior's scale (or one step's, with no
         # prior) so the lifted entries are O(1); log det only shifts by a constant.
         planned = np.array(
-            [(self.span + terminal) * np.trace(np.array(build_fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector))) for i, sl in enumerate(lay.slices)]
+            [(self.span + terminal) * np.trace(self._fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector)[0]) for i, sl in enumerate(lay.slices)]
         )
         gathered = np.array([np.trace(prior) for prior in priors])
         scales = np.where(gathered > 0, gathered, np.maximum(planned, 1e-300))
@@ -449,6 +452,15 @@ class RecedingHorizonPlanner:
         ]
         base = np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
         return np.concatenate([base, self._geometry_p, np.zeros(2 * lay.n_uavs)]), now
+
+    def _fim(self, sensors) -> BufferedFunction:
+        """The compiled hybrid FIM of one team's sensors, called through buffers (this planner's own)."""
+        kernel = self._fim_kernels.get(sensors)
+        if kernel is None:
+            kernel = self._fim_kernels[sensors] = BufferedFunction(build_fim(tuple(sensors)))
+            while len(self._fim_kernels) > COMPILED_CACHE_SIZE:
+                self._fim_kernels.popitem(last=False)
+        return kernel
 
     def _with_sides(self, base, now, sides) -> np.ndarray:
         """``base`` (from :meth:`_parameter_base`) with the escape radii of ``sides`` and the sides themselves."""

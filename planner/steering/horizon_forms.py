@@ -148,7 +148,7 @@ class StagewiseForm:
         # then roll the states out through the exact dynamics (a dynamically feasible start).
         limit = np.array(pl.blocks, dtype=float)[:, None] * lay.max_turn
         u0 = np.clip(np.diff(np.concatenate([headings[None], node_psi]), axis=0), -limit, limit)
-        return (np.array(problem.rollout(u0.T, p)).ravel(), *zeros)
+        return (problem.roll(u0.T, p), *zeros)
 
     def solve(self, problem, x0, lam_x0, lam_g0, p) -> Solution:
         solver = problem.solver("fatrop", self.options)

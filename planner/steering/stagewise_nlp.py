@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -71,6 +72,7 @@ from models.fim import hybrid_fim_sx
 from models.noise import NOISE_SIZE
 from models.objective import range_force_sx, soft_factors_sx
 
+from .._kernel import BufferedFunction
 from .horizon_nlp import DEFAULT_IPOPT, KM, _all_pairs
 from .jit import compiled_nlp
 from .nlp_geometry import escape_rows, geometry_rows, geometry_symbols
@@ -169,7 +171,8 @@ class StagewiseNLP:
         What fatrop's structure detection reported (``N``, ``nx``, ``nu``, ``ng``), after the
         first fatrop solve of a planner.
     memo : dict
-        Bounds computed once per call signature (:meth:`bounds`, :meth:`solver_bounds`).
+        Bounds computed once per call signature (:meth:`bounds`, :meth:`solver_bounds`) and
+        the buffered kernels of the functions called every solve (one per thread).
     build_time : float, s
     """
 
@@ -269,8 +272,20 @@ class StagewiseNLP:
             f = self.solvers.get(("external", lib))
             if f is None:
                 f = self.solvers[("external", lib)] = ca.external("nlp_f", lib)
-            return -float(f(x, p))
-        return float(self.objective(x, p))
+            return -float(self._kernel(("external", lib), f)(x, p)[0].item())
+        return float(self._kernel("objective", self.objective)(x, p)[0].item())
+
+    def _kernel(self, name, function: ca.Function) -> BufferedFunction:
+        """``function`` called through buffers (:class:`~planner._kernel.BufferedFunction`), one per thread."""
+        key = ("kernel", name, threading.get_ident())
+        kernel = self.memo.get(key)
+        if kernel is None:
+            kernel = self.memo[key] = BufferedFunction(function)
+        return kernel
+
+    def roll(self, controls, p) -> np.ndarray:
+        """``x`` (n_x,) of ``controls`` (U, H) through :attr:`rollout` (the exact dynamics)."""
+        return self._kernel("rollout", self.rollout)(controls, p)[0]
 
     def controls_of(self, x) -> np.ndarray:
         """``(H, U)`` heading changes of ``x`` (rad)."""
@@ -286,11 +301,11 @@ class StagewiseNLP:
     def from_nodes(self, headings0, node_psi, p) -> np.ndarray:
         """``x`` of node headings ``(H, U)`` flown from the current headings (exact dynamics)."""
         controls = np.diff(np.concatenate([np.asarray(headings0, dtype=float)[None], node_psi]), axis=0)
-        return np.array(self.rollout(controls.T, p)).ravel()
+        return self.roll(controls.T, p)
 
     def polish(self, x, p) -> np.ndarray:
         """``x`` with its states recomputed from its controls: the dynamics hold to round-off."""
-        return np.array(self.rollout(self.controls_of(x).T, p)).ravel()
+        return self.roll(self.controls_of(x).T, p)
 
     def solver_bounds(self, backoff: float) -> tuple[np.ndarray, np.ndarray]:
         """``(lbg, ubg)`` with every inequality tightened by ``backoff`` (scaled rows).

@@ -353,9 +353,11 @@ def section_closed_loop(cfg) -> dict:
     fd_scale = full / fd_steps
 
     hp = RecedingHorizonPlanner(scn, horizon=20)
+    solver_label = _solver_label(hp)
     t0 = time.perf_counter()
     problem = hp.problem(team_sensors(scn))
     hz_build_call = time.perf_counter() - t0
+    solver_creation = _create_solver(hp, problem)
     t0 = time.perf_counter()
     hz = simulate(scn, steps=hz_steps, mode="horizon", seed=0, planner=hp)
     hz_wall = time.perf_counter() - t0
@@ -370,10 +372,11 @@ def section_closed_loop(cfg) -> dict:
             note=f"planning {np.median(plans) * scale:.2f} s of {wall['median'] * scale:.2f} s; the rest is measurement, MLE, bookkeeping"),
         row(S_, f"myopic FD planner {full} steps: total wall", fd_wall * fd_scale, "s",
             note=proj(fd_steps, fd_scale) + f"exact is {fd_wall * fd_scale / (wall['median'] * scale):.2f}x faster in the loop"),
-        row(S_, f"horizon H=20 {full} steps: total wall", hz_wall * hz_scale, "s", 60.0,
-            note=proj(hz_steps, hz_scale) + f"NLP build {problem.build_time:.2f} s not included"),
+        row(S_, f"horizon H=20 ({solver_label}) {full} steps: total wall", hz_wall * hz_scale, "s", 60.0,
+            note=proj(hz_steps, hz_scale) + f"NLP build {problem.build_time:.2f} s and solver creation {solver_creation:.2f} s not included; "
+                 f"{hz_wall * hz_scale / (wall['median'] * scale):.0f}x the myopic wall (benchmarks/bench_horizon.py: every solver, by phase)"),
         row(S_, "horizon: planning share of wall", float(hz.planning_time.sum()) / hz_wall, "",
-            note=f"IPOPT {hz.solver_time.sum() / hz_wall:.0%} of wall; fallbacks {int(hz.fallback.sum())} of {hz_steps}; "
+            note=f"{hp.solver} {hz.solver_time.sum() / hz_wall:.0%} of wall; fallbacks {int(hz.fallback.sum())} of {hz_steps}; "
                  f"median call {np.median(hz.planning_time) / MS:.1f} ms"),
     ]
     details = {
@@ -381,8 +384,9 @@ def section_closed_loop(cfg) -> dict:
         "myopic": {"steps": my_steps, "runs": my_reps, "wall_s": walls, "planning_s": plans, "projected_to": full},
         "myopic_finite_difference": {"steps": fd_steps, "wall_s": fd_wall, "planning_s": float(fd_res.planning_time.sum())},
         "horizon": {
-            "steps": hz_steps, "wall_s": hz_wall, "planning_s": float(hz.planning_time.sum()),
-            "ipopt_s": float(hz.solver_time.sum()), "build_s": problem.build_time, "problem_call_s": hz_build_call,
+            "solver": hp.solver, "jit": bool(hz.metadata.get("jit")), "steps": hz_steps, "wall_s": hz_wall, "planning_s": float(hz.planning_time.sum()),
+            "solver_s": float(hz.solver_time.sum()), "build_s": problem.build_time, "problem_call_s": hz_build_call,
+            "solver_creation_s": solver_creation,
             "fallbacks": int(hz.fallback.sum()), "iterations_median": float(np.median(hz.solver_iterations)) if hz_steps else None,
             "statuses": {s: int(n) for s, n in zip(*np.unique(hz.solver_status, return_counts=True))},
         },
@@ -410,10 +414,10 @@ def section_closed_loop(cfg) -> dict:
     details["horizon"]["phases"] = phases
     rest = hz_wall - float(hz.planning_time.sum())
     if cfg.profile or hz_wall * hz_scale > 60.0:
-        lines = [f"horizon run of {hz_steps} steps: wall {hz_wall:.1f} s = planning {hz.planning_time.sum():.1f} s "
-                 f"(IPOPT {hz.solver_time.sum():.1f} s) + measurement/MLE/bookkeeping {rest:.1f} s; "
+        lines = [f"horizon run ({solver_label}) of {hz_steps} steps: wall {hz_wall:.1f} s = planning {hz.planning_time.sum():.1f} s "
+                 f"({hp.solver} {hz.solver_time.sum():.1f} s) + measurement/MLE/bookkeeping {rest:.1f} s; "
                  f"iterations total {int(hz.solver_iterations.sum())}, "
-                 f"{hz.solver_time.sum() / max(int(hz.solver_iterations.sum()), 1) / MS:.2f} ms IPOPT per iteration",
+                 f"{hz.solver_time.sum() / max(int(hz.solver_iterations.sum()), 1) / MS:.2f} ms {hp.solver} per iteration",
                  f"{'steps':>11} {'plan s':>7} {'median ms':>9} {'p90 ms':>7} {'med it':>6} {'max it':>6} {'fallbk':>6} {'keepout':>7} {'range km':>8}"]
         for ph in phases:
             lines.append(f"{ph['steps'][0]:>5}-{ph['steps'][1]:<5} {ph['planning_s']:7.1f} {ph['median_call_s'] / MS:9.1f} "
@@ -430,17 +434,38 @@ def section_closed_loop(cfg) -> dict:
 # =========================================================================== 5. horizon call
 
 
+def _solver_label(hp) -> str:
+    """Which solver a horizon planner runs: "fatrop, JIT", "fatrop, VM" (CasADi's virtual machine) or "ipopt"."""
+    if hp.solver == "fatrop":
+        return "fatrop, JIT" if hp.jit else "fatrop, VM"
+    return hp.solver
+
+
+def _solver_of(hp, problem):
+    """The CasADi solver Function the planner calls on ``problem`` (fatrop: created on first use; IPOPT: built with the NLP)."""
+    if hp.solver == "fatrop":
+        return problem.solver("fatrop", hp._form.options)
+    return problem.solver
+
+
+def _create_solver(hp, problem) -> float:
+    """Create the solver of ``problem`` now (fatrop creates it on its first solve; JIT compiles there), timed, s."""
+    t0 = time.perf_counter()
+    _solver_of(hp, problem)
+    return time.perf_counter() - t0
+
+
 def _problem_in_force(hp, ts):
     """The NLP the planner's last call used (the horizon planner may keep several per constraint set)."""
-    constraints = getattr(hp, "_constraints", None)
-    try:
-        return hp.problem(ts, constraints)
-    except TypeError:  # a planner whose problem() takes the sensors only
-        return hp.problem(ts)
+    return hp.problem(ts, hp._constraints)
+
+
+# fatrop's own timers (stats()["fatrop"]), per solve: search direction (the Riccati recursion), callbacks, the rest.
+FATROP_TIMERS = ("compute_sd_time", "eval_hess_time", "eval_jac_time", "eval_grad_time", "eval_obj_time", "eval_cv_time", "initialization_time")
 
 
 def _record_calls(hp):
-    """Make ``hp._plan`` record every call (inputs, plan, IPOPT callback times, NLP rebuilds); returns the list.
+    """Make ``hp._plan`` record every call (inputs, plan, the solver's callback times and fatrop's timers, NLP rebuilds); returns the list.
 
     An instance attribute shadows the method, so :func:`planner.simulate` still sees a
     ``RecedingHorizonPlanner`` and calls the recorder.
@@ -452,10 +477,11 @@ def _record_calls(hp):
         builds = hp.builds
         plan = method(hp, P, H, S, ts, priors)
         problem = _problem_in_force(hp, ts)
-        st = problem.solver.stats()
+        st = _solver_of(hp, problem).stats()
         evals = {k[len("t_wall_nlp_"):]: float(v) for k, v in st.items() if k.startswith("t_wall_nlp_")}
+        timers = {k: float(v) for k, v in st.get("fatrop", {}).items() if k in FATROP_TIMERS or k == "time_total"}
         rebuilt = hp.builds > builds
-        calls.append({"args": (P.copy(), H.copy(), S.copy(), ts, priors.copy()), "plan": plan, "evals": evals,
+        calls.append({"args": (P.copy(), H.copy(), S.copy(), ts, priors.copy()), "plan": plan, "evals": evals, "fatrop": timers,
                       "rebuilt": rebuilt, "build_s": problem.build_time if rebuilt else 0.0,
                       "n_x": problem.n_x, "n_g": problem.n_g})
         return plan
@@ -479,6 +505,7 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
     problem = hp.problem(ts0)  # the NLP with every constraint (what the first call of the old planner used)
     problem_call = time.perf_counter() - t0
     cached = hp.builds == builds0
+    solver_creation = _create_solver(hp, problem)  # fatrop creates its solver at the first solve: not in the cold call
     calls = _record_calls(hp)
     simulate(scn, steps=steps, mode="horizon", seed=0, planner=hp)
     plans = [c["plan"] for c in calls]
@@ -502,16 +529,22 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
     solve = np.array([p.solve_time for p in warm])
     ipopt = np.array([p.solver_time for p in warm])
     iters = np.array([p.iterations for p in warm])
-    evals = {}
+    evals, timers = {}, {}
     for c in calls:
         if _is_warm(c["plan"]) and not c["rebuilt"]:
             for k, v in c["evals"].items():
                 evals[k] = evals.get(k, 0.0) + v
+            for k, v in c["fatrop"].items():
+                timers[k] = timers.get(k, 0.0) + v
     n_warm = max(len(warm), 1)
     return {
         "scenario": name,
+        "solver": hp.solver,
+        "solver_label": _solver_label(hp),
+        "jit": bool(hp.jit_used),
         "steps": steps,
         "build_s": problem.build_time,
+        "solver_creation_s": solver_creation,
         "build_cached_before": cached,
         "problem_call_s": problem_call,
         "n_x": problem.n_x,
@@ -527,11 +560,12 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
         "cold_calls_with_rebuild_excluded": cold_rebuilt,
         "cold_s": stats(cold),
         "warm_solve": stats(solve),
-        "warm_ipopt": stats(ipopt),
-        "warm_outside_ipopt_mean_s": float(np.mean(solve - ipopt)) if solve.size else None,
+        "warm_solver": stats(ipopt),
+        "warm_outside_solver_mean_s": float(np.mean(solve - ipopt)) if solve.size else None,
         "warm_iterations": {"median": float(np.median(iters)) if iters.size else None, "max": int(iters.max()) if iters.size else None,
                             "mean": float(iters.mean()) if iters.size else None},
-        "warm_ipopt_function_eval_mean_s": {k: v / n_warm for k, v in evals.items()},
+        "warm_solver_function_eval_mean_s": {k: v / n_warm for k, v in evals.items()},
+        "warm_fatrop_timers_mean_s": {k: v / n_warm for k, v in timers.items()},
         "warm_steps": len(warm),
         "fallbacks": int(sum(bool(getattr(p, "fallback", False)) for p in plans)),
         "statuses": sorted({str(getattr(p, "status", "")) for p in plans}),
@@ -561,13 +595,13 @@ def _capture_fd1(fn):
 
 
 def _ipopt_timing(name: str, steps: int, **planner_kwargs) -> tuple[str, dict]:
-    """IPOPT's own timing statistics (print_timing_statistics), averaged over the warm calls of a short run."""
+    """IPOPT's own timing statistics (print_timing_statistics), averaged over the warm calls of a short run (``solver="ipopt"``)."""
     import re
 
     from planner import RecedingHorizonPlanner, simulate
 
     scn = scenario(name)
-    hp = RecedingHorizonPlanner(scn, ipopt_options={"print_timing_statistics": "yes", "print_level": 3}, **planner_kwargs)
+    hp = RecedingHorizonPlanner(scn, solver="ipopt", ipopt_options={"print_timing_statistics": "yes", "print_level": 3}, **planner_kwargs)
     hp.problem(team_sensors(scn))
     res, text = _capture_fd1(lambda: simulate(scn, steps=steps, mode="horizon", seed=0, planner=hp))
     solves = text.split("Timing Statistics:")[1:]
@@ -582,7 +616,7 @@ def _ipopt_timing(name: str, steps: int, **planner_kwargs) -> tuple[str, dict]:
             totals[key] = totals.get(key, 0.0) + float(m.group(3))
     n = max(len(warm), 1)
     keep = [k for k in order if totals[k] / n >= 0.2e-3]
-    lines = [f"IPOPT print_timing_statistics, mean per warm call over {len(warm)} calls of {name} "
+    lines = [f"IPOPT (solver='ipopt', lifted NLP) print_timing_statistics, mean per warm call over {len(warm)} calls of {name} "
              f"(median call {np.median(res.planning_time[1:]) / MS:.1f} ms, IPOPT {np.median(res.solver_time[1:]) / MS:.1f} ms, "
              f"iterations median {np.median(res.solver_iterations[1:]):.0f}; entries >= 0.2 ms; IPOPT's clock has 1 ms resolution):"]
     lines += [f"  {k:<40} {totals[k] / n / MS:6.2f} ms" for k in keep]
@@ -597,17 +631,18 @@ def section_horizon(cfg) -> dict:
         case, (scn, hp, calls) = _horizon_case(name, steps, 3 if cfg.quick else 8)
         cases.append(case)
         tag = name.split("_")[0]
+        label = case["solver_label"]
         w = case["warm_solve"]
-        ev = case["warm_ipopt_function_eval_mean_s"]
+        ev = case["warm_solver_function_eval_mean_s"]
         fe = sum(ev.values())
         rebuild_note = (f"; {case['rebuilds_during_run']} NLP rebuild(s) during the run "
                         f"({', '.join(f'{t:.2f}' for t in case['rebuild_s'])} s), those calls excluded" if case["rebuilds_during_run"] else "")
         rows += [
-            row(S_, f"{tag}: warm call, median", w["median"], "ms", 15 * MS,
+            row(S_, f"{tag}: warm call ({label}), median", w["median"], "ms", 15 * MS,
                 note=f"p90 {w['p90'] / MS:.1f} ms, max {w['max'] / MS:.1f} ms over {case['warm_steps']} steps" + rebuild_note),
-            row(S_, f"{tag}: warm IPOPT time, median", case["warm_ipopt"]["median"], "ms",
+            row(S_, f"{tag}: warm {case['solver']} time, median", case["warm_solver"]["median"], "ms",
                 note=f"of which NLP function evals {fe / MS:.1f} ms (hess_l {ev.get('hess_l', 0) / MS:.1f}); "
-                     f"outside IPOPT {case['warm_outside_ipopt_mean_s'] / MS:.1f} ms (means)"),
+                     f"outside {case['solver']} {case['warm_outside_solver_mean_s'] / MS:.1f} ms (means)"),
             row(S_, f"{tag}: warm iterations, median", case["warm_iterations"]["median"], "",
                 note=f"max {case['warm_iterations']['max']}, fallbacks {case['fallbacks']}"),
             row(S_, f"{tag}: first (cold) call", case["first_call_s"], "ms", 300 * MS,
@@ -618,8 +653,8 @@ def section_horizon(cfg) -> dict:
                 note=f"median {(case['cold_s']['median'] or float('nan')) / MS:.0f} ms over {case['cold_s']['n']} states; "
                      f"ratio cold/warm {(case['cold_s']['median'] or float('nan')) / w['median']:.1f}x"),
             row(S_, f"{tag}: NLP build (all constraints)", case["build_s"], "s",
-                note=f"{case['n_x']} variables, {case['n_g']} constraints; the run's first NLP: {case['first_call_n_x']} / "
-                     f"{case['first_call_n_g']}; blocks {case['blocks']} (span {case['span_steps']} steps)"
+                note=f"{case['n_x']} variables, {case['n_g']} constraints; solver creation {case['solver_creation_s']:.2f} s; "
+                     f"the run's first NLP: {case['first_call_n_x']} / {case['first_call_n_g']}; blocks {case['blocks']} (span {case['span_steps']} steps)"
                      + ("; built earlier in this process" if case["build_cached_before"] else "")),
         ]
         plans = [c["plan"] for c in calls if _is_warm(c["plan"]) and not c["rebuilt"]]
@@ -628,18 +663,23 @@ def section_horizon(cfg) -> dict:
             ip = np.array([p.solver_time for p in plans])
             A = np.column_stack([np.ones_like(it), it])
             (fixed, per_iter), *_ = np.linalg.lstsq(A, ip, rcond=None) if np.ptp(it) > 0 else ((np.nan, np.nan),)
-            case["warm_ipopt_fit_s"] = {"per_call": float(fixed), "per_iteration": float(per_iter)}
+            case["warm_solver_fit_s"] = {"per_call": float(fixed), "per_iteration": float(per_iter)}
         if (cfg.profile or w["median"] > 15 * MS) and plans:
-            fit = case.get("warm_ipopt_fit_s", {})
+            fit = case.get("warm_solver_fit_s", {})
+            solver = case["solver"]
             lines = [
-                f"{tag}: per warm call (means): total {np.mean([p.solve_time for p in plans]) / MS:.1f} ms = IPOPT "
-                f"{np.mean([p.solver_time for p in plans]) / MS:.1f} ms + outside IPOPT {case['warm_outside_ipopt_mean_s'] / MS:.1f} ms "
+                f"{tag}: per warm call (means): total {np.mean([p.solve_time for p in plans]) / MS:.1f} ms = {solver} "
+                f"{np.mean([p.solver_time for p in plans]) / MS:.1f} ms + outside {solver} {case['warm_outside_solver_mean_s'] / MS:.1f} ms "
                 f"(parameters, start point, feasibility checks, keep-out step);",
-                "  IPOPT's NLP callbacks (CasADi SX virtual machine): "
+                f"  {solver}'s NLP callbacks ({'compiled' if case['jit'] else 'CasADi SX virtual machine'}): "
                 + ", ".join(f"{k} {v / MS:.2f}" for k, v in sorted(ev.items(), key=lambda kv: -kv[1]) if v > 0) + " ms;",
-                f"  IPOPT time ~ {fit.get('per_call', float('nan')) / MS:.1f} ms per call + {fit.get('per_iteration', float('nan')) / MS:.2f} ms "
+                f"  {solver} time ~ {fit.get('per_call', float('nan')) / MS:.1f} ms per call + {fit.get('per_iteration', float('nan')) / MS:.2f} ms "
                 f"per iteration (least squares over the run's warm calls).",
             ]
+            if case["warm_fatrop_timers_mean_s"]:
+                ft = case["warm_fatrop_timers_mean_s"]
+                lines.append("  fatrop's own timers (means per warm call): "
+                             + ", ".join(f"{k[:-len('_time')]} {v / MS:.2f}" for k, v in sorted(ft.items(), key=lambda kv: -kv[1])) + " ms")
             text, timing = _ipopt_timing(name, 16 if cfg.quick else 40)
             case["ipopt_timing_statistics_s"] = timing
             profiles[f"{tag}: where a warm call's time goes"] = "\n".join(lines) + "\n" + text
@@ -648,22 +688,27 @@ def section_horizon(cfg) -> dict:
 
             n_alt = 30 if cfg.quick else 100
             base = float(np.median([p.solve_time for p in plans[: n_alt - 1]]))
-            exp_lines = [f"H=20 as benchmarked, steps 1-{n_alt - 1}: median call {base / MS:.1f} ms"]
+            exp_lines = [f"H=20 ({label}) as benchmarked, steps 1-{n_alt - 1}: median call {base / MS:.1f} ms"]
             case["experiments"] = []
-            for label, kwargs in (("horizon=10 (default blocks)", {"horizon": 10}),):
+            # JIT (a compile of 1-6 minutes on a cold cache) only in a full run.
+            for kwargs in ({"horizon": 10},) + (() if cfg.quick else ({"jit": True},)):
                 alt = RecedingHorizonPlanner(scn, **kwargs)
+                _create_solver(alt, alt.problem(team_sensors(scn)))
                 r_alt = simulate(scn, steps=n_alt, mode="horizon", seed=0, planner=alt)
                 med = float(np.median(r_alt.planning_time[1:]))
-                case["experiments"].append({"planner": label, "steps": n_alt, "blocks": list(alt.blocks), "median_call_s": med,
+                text_kwargs = ", ".join(f"{k}={v}" for k, v in kwargs.items())
+                case["experiments"].append({"planner": text_kwargs, "steps": n_alt, "blocks": list(alt.blocks), "median_call_s": med,
                                             "iterations_median": float(np.median(r_alt.solver_iterations[1:])),
-                                            "fallbacks": int(r_alt.fallback.sum())})
-                exp_lines.append(f"RecedingHorizonPlanner({', '.join(f'{k}={v}' for k, v in kwargs.items())}), blocks {list(alt.blocks)}: "
-                                 f"median call {med / MS:.1f} ms (first call, with its build, excluded), iterations median "
+                                            "fallbacks": int(r_alt.fallback.sum()), "jit": bool(r_alt.metadata.get("jit"))})
+                exp_lines.append(f"RecedingHorizonPlanner({text_kwargs}), blocks {list(alt.blocks)}: "
+                                 f"median call {med / MS:.1f} ms (solver built beforehand), iterations median "
                                  f"{np.median(r_alt.solver_iterations[1:]):.0f}, fallbacks {int(r_alt.fallback.sum())}")
-            profiles[f"{tag}: experiment, a smaller NLP through existing options"] = "\n".join(exp_lines)
+            profiles[f"{tag}: experiment, a smaller NLP or compiled callbacks through existing options"] = "\n".join(exp_lines)
     details = {"cases": cases, "horizon": 20,
-               "note": "warm = warm-started calls of a seeded closed-loop run (simulate, horizon mode); cold = reset() then plan at states of that run"}
-    return {"name": "Receding-horizon planning call, H=20", "rows": rows, "details": details, "profiles": profiles}
+               "note": "the default RecedingHorizonPlanner(horizon=20) (fatrop, callbacks in CasADi's virtual machine); "
+                       "warm = warm-started calls of a seeded closed-loop run (simulate, horizon mode); cold = reset() then plan at states of that run; "
+                       "benchmarks/bench_horizon.py compares every solver, JIT and circle_horizon over 3000 steps"}
+    return {"name": "Receding-horizon planning call, H=20 (default planner: fatrop)", "rows": rows, "details": details, "profiles": profiles}
 
 
 # =========================================================================== 6. Monte Carlo

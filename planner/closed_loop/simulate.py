@@ -131,7 +131,7 @@ def simulate(
             recorder.team(k, i, team, observation)
         recorder.index(k, loop, emitters)
         if k < steps:
-            step = plan(loop, faults, mode, use_prior, layout, k)
+            step = plan(loop, faults, mode, use_prior, layout, k, steps)
             step = certify(step, loop, faults, mode)
             move(loop, step, faults)
             recorder.step(k, step)

@@ -250,9 +250,15 @@ class _FallbackPlan:
     solver_time: float = 0.0
 
 
-def _call_planner(planner, mode: str, P, H, S, team_sensors, priors):
-    """One planning call; in horizon mode a solver that raises falls back to the myopic step."""
+def _call_planner(planner, mode: str, P, H, S, team_sensors, priors, steps_left=None):
+    """One planning call; in horizon mode a solver that raises falls back to the myopic step.
+
+    ``steps_left``: the steps the mission has left, which a horizon planner's objective may
+    count (``terminal="time_left"``).
+    """
     try:
+        if mode == "horizon":
+            return planner._plan(P, H, S, team_sensors, priors, steps_left=steps_left)
         return planner._plan(P, H, S, team_sensors, priors)
     except RuntimeError as exc:  # CasADi reports solver and evaluation errors as RuntimeError
         if mode != "horizon":
@@ -268,7 +274,7 @@ def _call_planner(planner, mode: str, P, H, S, team_sensors, priors):
         )
 
 
-def _planned(loop: LoopState, faults: Faults, out: StepPlan, mode: str, use_priors: bool, k: int, step_length: float) -> None:
+def _planned(loop: LoopState, faults: Faults, out: StepPlan, mode: str, use_priors: bool, k: int, step_length: float, steps_left=None) -> None:
     """The planner's step for the UAVs it plans, written into ``out``."""
     reported, H = faults.reported, loop.headings
     priors = loop.priors(use_priors)
@@ -279,7 +285,7 @@ def _planned(loop: LoopState, faults: Faults, out: StepPlan, mode: str, use_prio
         teams, uavs = loop.plan_teams, loop.plan_uavs
         args = (reported[uavs], H[uavs], loop.estimates[teams], tuple(kinds[i] for i in teams), priors[teams])
     out.planner_args = args
-    plan = _call_planner(loop.planner, mode, *args)
+    plan = _call_planner(loop.planner, mode, *args, steps_left=steps_left)
     step_P, step_H = plan.positions, plan.headings
     bad = ~(np.all(np.isfinite(step_P), axis=1) & np.isfinite(step_H))
     if bad.any():
@@ -321,8 +327,11 @@ def _loiter(loop: LoopState, faults: Faults, out: StepPlan, layout) -> None:
         out.keep_out_active[u] = constrained
 
 
-def plan(loop: LoopState, faults: Faults, mode: str, use_priors: bool, layout, k: int) -> StepPlan:
-    """The next waypoint of every UAV: the planner's for the teams that localize, a loiter for the rest."""
+def plan(loop: LoopState, faults: Faults, mode: str, use_priors: bool, layout, k: int, steps: int | None = None) -> StepPlan:
+    """The next waypoint of every UAV: the planner's for the teams that localize, a loiter for the rest.
+
+    ``steps``: the run's number of steps (the planner is told ``steps - k`` are left).
+    """
     U, N = layout.n_uavs, layout.n_teams
     t0 = time.perf_counter()
     out = StepPlan(
@@ -330,7 +339,7 @@ def plan(loop: LoopState, faults: Faults, mode: str, use_priors: bool, layout, k
         loitering=np.zeros(U, dtype=bool), keep_out_active=np.zeros(U, dtype=bool), singular=np.zeros(N, dtype=bool),
     )
     if loop.planner is not None:
-        _planned(loop, faults, out, mode, use_priors, k, layout.step_length)
+        _planned(loop, faults, out, mode, use_priors, k, layout.step_length, None if steps is None else steps - k)
     _loiter(loop, faults, out, layout)
     if loop.planner is None:
         out.plan_time = time.perf_counter() - t0

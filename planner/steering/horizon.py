@@ -18,8 +18,11 @@ point worse than its start, or the safety layer does not certify the step, the s
 back to the certified myopic step and says so.
 
 What the objective's terms stand for: the information gathered so far, plus every planned
-measurement with the allocation in force, plus ``M`` (``terminal_steps``, default three
-spans) measurements at the final node that stand for the mission after the horizon; then
+measurement with the allocation in force, plus ``M`` measurements at the final node that
+stand for the mission after the horizon (``terminal="fixed"``: ``terminal_steps``, default
+three spans; ``terminal="time_left"``: the steps the mission has left after the horizon,
+``max(steps_left - span, 0)``, so that the final node weighs what the rest of the mission
+will gather there, :meth:`RecedingHorizonPlanner.terminal_count`); then
 the range force of eq. (8) and the soft factors of eq. (19), averaged over the planned
 steps and weighted by ``w``, the planned share of the information (so that, as
 information accumulates, they keep the weight relative to log det that they have in the
@@ -49,7 +52,10 @@ from .nlp_geometry import geometry_of
 from .safety import BUFFER, LEFT, RIGHT, turn_centres
 from .stagewise_nlp import SOLVERS, build_stagewise
 
-__all__ = ["DEFAULT_IPOPT", "SOLVERS", "HorizonPlan", "RecedingHorizonPlanner", "default_blocks"]
+__all__ = ["DEFAULT_IPOPT", "SOLVERS", "TERMINALS", "HorizonPlan", "RecedingHorizonPlanner", "default_blocks"]
+
+TERMINALS = ("fixed", "time_left")
+"""What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +157,12 @@ class RecedingHorizonPlanner:
         plans every step).
     terminal_steps : float, optional
         Measurements counted at the final node for the mission beyond the horizon; default
-        three times the planned span.
+        three times the planned span. ``terminal="fixed"`` only.
+    terminal : {"fixed", "time_left"}
+        What the final node's measurements count: ``"fixed"``, ``terminal_steps``; or
+        ``"time_left"``, the steps the mission has left after the horizon (``plan`` then needs
+        ``steps_left``, which the closed loop passes). Only the value of the NLP's terminal
+        parameter differs: both NLP forms take it as it is.
     ipopt_options : dict, optional
         Overrides of IPOPT's options (:data:`DEFAULT_IPOPT`): of the solver with
         ``solver="ipopt"`` (as ``solver_options``), of the rescue with fatrop.
@@ -185,6 +196,7 @@ class RecedingHorizonPlanner:
         warm_start: bool = True,
         blocks=None,
         terminal_steps: float | None = None,
+        terminal: str = "fixed",
         ipopt_options: dict | None = None,
         circle_horizon: int | None = None,
         circle_distance: float = 3000.0,
@@ -204,6 +216,10 @@ class RecedingHorizonPlanner:
         for name, flag in (("hard_threats", hard_threats), ("warm_start", warm_start), ("jit", jit), ("rescue", rescue)):
             if not isinstance(flag, (bool, np.bool_)):
                 raise TypeError(f"{name} must be True or False, got {type(flag).__name__} {flag!r}")
+        if terminal not in TERMINALS:
+            raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
+        if terminal == "time_left" and terminal_steps is not None:
+            raise ValueError("terminal_steps applies to terminal='fixed'; terminal='time_left' counts the steps left in the mission")
         if jit and solver != "fatrop":
             raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
         if constraint_set is None:
@@ -214,7 +230,7 @@ class RecedingHorizonPlanner:
         self.horizon = int(horizon)
         self._settings = dict(horizon=horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient,
                               min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
-                              terminal_steps=terminal_steps, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
+                              terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
                               circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue)
         self.solver = solver
         self.jit = bool(jit)
@@ -240,6 +256,8 @@ class RecedingHorizonPlanner:
         self.warm_start = bool(warm_start)
         self.terminal_steps = 3.0 * self.span if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
         self._fixed_terminal = terminal_steps is not None
+        self.terminal = terminal
+        self._steps_left = None  # of the call in progress (terminal="time_left")
         self.geometry = geometry_of(scenario, hard_threats=self.hard_threats)
         counts = self.geometry.counts()
         self.geometry_counts = tuple(sorted(counts.items()))
@@ -355,17 +373,35 @@ class RecedingHorizonPlanner:
 
     # ------------------------------------------------------------------ planning
 
-    def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None) -> HorizonPlan:
+    def terminal_count(self, steps_left=None) -> float:
+        """Measurements the NLP counts at the final node (its terminal parameter ``M``).
+
+        ``terminal="fixed"``: ``terminal_steps`` (default three spans of the nodes in use).
+        ``terminal="time_left"``: ``max(steps_left - span, 0)``, the measurements the mission
+        takes after the planned span (``steps_left``: those it has left from the current
+        state, ``steps - k`` at index ``k`` of a run of ``steps``).
+        """
+        if self.terminal == "fixed":
+            return self.terminal_steps if self._fixed_terminal else 3.0 * self.span
+        if steps_left is None:
+            raise ValueError("terminal='time_left' needs the steps left in the mission: plan(..., steps_left=N)")
+        if isinstance(steps_left, bool) or not isinstance(steps_left, (int, np.integer)) or steps_left < 0:
+            raise ValueError(f"steps_left must be a whole number >= 0, got {steps_left!r}")
+        return float(max(int(steps_left) - self.span, 0))
+
+    def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None, steps_left=None) -> HorizonPlan:
         """Plan H steps for every UAV and return the first, certified by the safety layer.
 
         Parameters are those of :meth:`MyopicPlanner.plan`; ``fim_prior`` (N, 2, 2) is the
-        information gathered so far (zero if omitted). A first step that the safety layer
-        (:mod:`planner.steering.safety`) does not certify falls back to the certified myopic
-        step, and the plan says so (``fallback``, ``status``).
+        information gathered so far (zero if omitted); ``steps_left``, the steps the mission
+        has left (needed with ``terminal="time_left"``, ignored otherwise). A first step that
+        the safety layer (:mod:`planner.steering.safety`) does not certify falls back to the
+        certified myopic step, and the plan says so (``fallback``, ``status``).
         """
         args = check_plan_inputs(self.layout, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior)
+        self.terminal_count(steps_left)  # a missing or bad steps_left fails before any work
         t0 = time.perf_counter()
-        plan = self._plan(*args)
+        plan = self._plan(*args, steps_left=steps_left)
         return replace(self.certified(plan, *args), solve_time=time.perf_counter() - t0)
 
     def certified(self, plan: HorizonPlan, P, headings, S, team_sensors, priors, active=None, gps_sigma=None) -> HorizonPlan:
@@ -393,14 +429,15 @@ class RecedingHorizonPlanner:
         return replace(plan, positions=safe.positions, headings=safe.headings, trajectory=trajectory, heading_trajectory=heading_traj,
                        status=status, safety_changed=safe.changed, unsafe=safe.unsafe)
 
-    def _parameters(self, P, headings, S, priors, sides=None) -> np.ndarray:
+    def _parameters(self, P, headings, S, priors, sides=None, steps_left=None) -> np.ndarray:
         """The NLP's parameter vector (same for both forms): state, information, weights, limits, geometry, sides.
 
         ``sides`` (U,) ``+1`` / ``-1``: the loiter side of each UAV's escape circle at node 1
-        (default: the sides the current state is committed to).
+        (default: the sides the current state is committed to). ``steps_left``: see
+        :meth:`terminal_count` (default: that of the call in progress).
         """
         lay = self.layout
-        terminal = self.terminal_steps if self._fixed_terminal else 3.0 * self.span
+        terminal = self.terminal_count(self._steps_left if steps_left is None else steps_left)
         # Normalise each team's information by its prior's scale (or one step's, with no
         # prior) so the lifted entries are O(1); log det only shifts by a constant.
         planned = np.array(
@@ -471,8 +508,9 @@ class RecedingHorizonPlanner:
             psi[k] = headings
         return psi
 
-    def _plan(self, P, headings, S, team_sensors, priors) -> HorizonPlan:
+    def _plan(self, P, headings, S, team_sensors, priors, steps_left=None) -> HorizonPlan:
         t0 = time.perf_counter()
+        self._steps_left = steps_left
         lay = self.layout
         if self._reduced is not None:
             self._use(self._reduced if self.circling(P, S) else self._full)

@@ -1,0 +1,145 @@
+"""The horizon objective's terminal term: ``terminal="fixed"`` and ``terminal="time_left"``.
+
+The NLP objective of both forms is checked against an independent computation in numpy from
+:func:`models.hybrid_fim` at the planned nodes: per team ``log det((prior + sum_j m_j Phi(p_j)
++ (m_H + M) Phi(p_H)) / scale) + w / span sum_j m_j shaping_j`` with ``M = max(steps_left -
+span, 0)`` (time left) or ``3 span`` (fixed), and the shaping terms (range force, threat and
+collision factors, in the NLP's kilometres) written out here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from models import hybrid_fim
+from planner import RecedingHorizonPlanner, simulate
+from planner.scenario.layout import check_plan_inputs
+from planner.steering.horizon_nlp import node_states, pack
+
+from conftest import load
+
+
+@pytest.fixture(scope="module")
+def fig1e_state():
+    """fig1e 60 steps in (both teams approaching, threats and the other team near), with information gathered."""
+    scenario = load("fig1e_mixed.toml")
+    r = simulate(scenario, steps=60, seed=0)
+    k = 60
+    priors = np.stack([np.array([[3e-6, 1e-6], [1e-6, 2e-6]]), np.array([[1e-6, -4e-7], [-4e-7, 5e-6]])])
+    sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
+    return scenario, (r.positions[k], r.headings[k], r.estimates[k], sensors, priors)
+
+
+def _log_clear(distance, scale):
+    return math.log(-math.expm1(-distance / scale))
+
+
+def expected_objective(scenario, planner, P, S, priors, pos, terminal) -> float:
+    """The objective at node positions ``pos`` (H, U, 2), m, computed here from the models alone."""
+    noise = scenario.noise
+    blocks, span = planner.blocks, planner.span
+    team_of = scenario.team_of_uav
+    km = 1000.0
+    total = 0.0
+    for i, team in enumerate(scenario.teams):
+        own = np.flatnonzero(team_of == i)
+        sensors = team.sensors
+        F_now = hybrid_fim(P[own], sensors, S[i], noise)
+        planned = (span + terminal) * np.trace(F_now)
+        gathered = np.trace(priors[i])
+        scale = gathered if gathered > 0 else planned
+        w = planned / (planned + gathered)
+        info = priors[i].copy()
+        shaping = 0.0
+        for j, m in enumerate(blocks):
+            Pj = pos[j]
+            info = info + (m + (terminal if j == len(blocks) - 1 else 0)) * hybrid_fim(Pj[own], sensors, S[i], noise)
+            r = np.linalg.norm(Pj[own] - S[i], axis=1) / km
+            value = -math.log(np.sum(r ** team.beta))
+            for a in own:
+                for c, kappa in zip(scenario.threat_centers, scenario.threat_kappas):
+                    value += _log_clear(np.linalg.norm(Pj[a] - c) / km, kappa / km)
+            for x, a in enumerate(own):
+                for b in own[x + 1 :]:
+                    value += _log_clear(np.linalg.norm(Pj[a] - Pj[b]) / km, scenario.clearance / km)
+                for b in np.flatnonzero(team_of != i):
+                    value += _log_clear(np.linalg.norm(Pj[a] - Pj[b]) / km, scenario.clearance / km)
+            shaping += m * value
+        total += math.log(np.linalg.det(info / scale)) + w * shaping / span
+    return total
+
+
+@pytest.mark.parametrize("steps_left", [1500, 60])
+def test_time_left_objective_of_both_forms_against_an_independent_computation(fig1e_state, steps_left):
+    """``M = max(steps_left - span, 0)``: 1420 measurements at the final node, and none near the mission's end."""
+    scenario, state = fig1e_state
+    lifted = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all", terminal="time_left")
+    stage = RecedingHorizonPlanner(scenario, horizon=20, terminal="time_left")
+    P, H, S, ts, priors = check_plan_inputs(lifted.layout, *state)
+    terminal = max(steps_left - lifted.span, 0)
+    assert lifted.terminal_count(steps_left) == stage.terminal_count(steps_left) == terminal
+    for planner in (lifted, stage):
+        planner._team_sensors_now = ts
+    p = lifted._parameters(P, H, S, priors, steps_left=steps_left)
+    np.testing.assert_array_equal(p, stage._parameters(P, H, S, priors, steps_left=steps_left))
+    rollout = lifted._rollout(P, H, S, ts)
+    psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
+    want = expected_objective(scenario, lifted, P, S, priors, pos, terminal)
+    got_lifted = float(lifted.problem(ts).objective(pack(lifted.problem(ts), psi, pos, p), p))
+    nlp = stage.problem(ts)
+    got_stage = float(nlp.objective(nlp.from_nodes(H, rollout[stage._ends], p), p))
+    assert got_lifted == pytest.approx(want, rel=1e-9, abs=1e-9)
+    assert got_stage == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+def test_fixed_terminal_is_three_spans_and_ignores_steps_left(fig1e_state):
+    scenario, state = fig1e_state
+    planner = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all")
+    P, H, S, ts, priors = check_plan_inputs(planner.layout, *state)
+    planner._team_sensors_now = ts
+    assert planner.terminal_count() == planner.terminal_count(5) == 3 * planner.span == 240
+    p = planner._parameters(P, H, S, priors)
+    np.testing.assert_array_equal(p, planner._parameters(P, H, S, priors, steps_left=5))
+    rollout = planner._rollout(P, H, S, ts)
+    psi, pos = node_states(planner.blocks, scenario.step_length, P, H, rollout)
+    prob = planner.problem(ts)
+    want = expected_objective(scenario, planner, P, S, priors, pos, 240)
+    assert float(prob.objective(pack(prob, psi, pos, p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    assert RecedingHorizonPlanner(scenario, horizon=4, terminal_steps=7.0).terminal_count(1000) == 7.0
+
+
+def test_time_left_needs_the_steps_left_and_checks_its_arguments():
+    scenario = load("fig1a_sc_sc.toml")
+    planner = RecedingHorizonPlanner(scenario, horizon=4, terminal="time_left")
+    S = np.array([t.initial_guess for t in scenario.teams])
+    sensors = tuple(k for t in scenario.teams for k in t.sensors)
+    with pytest.raises(ValueError, match="steps_left"):
+        planner.plan(scenario.uav_positions, scenario.uav_headings, S, sensors)
+    with pytest.raises(ValueError, match="steps_left"):
+        planner.plan(scenario.uav_positions, scenario.uav_headings, S, sensors, steps_left=-1)
+    plan = planner.plan(scenario.uav_positions, scenario.uav_headings, S, sensors, steps_left=100)
+    assert plan.positions.shape == (6, 2)
+    with pytest.raises(ValueError, match="terminal must be one of"):
+        RecedingHorizonPlanner(scenario, horizon=4, terminal="mission")
+    with pytest.raises(ValueError, match="terminal_steps applies"):
+        RecedingHorizonPlanner(scenario, horizon=4, terminal="time_left", terminal_steps=10.0)
+
+
+def test_the_closed_loop_tells_the_planner_the_steps_left():
+    """At index k of a run of N steps the planner is told N - k; a lost UAV's re-plan keeps the setting."""
+    scenario = load("fig1a_sc_sc.toml")
+    seen = []
+
+    class Recording(RecedingHorizonPlanner):
+        def _plan(self, *args, steps_left=None):
+            seen.append((steps_left, self.terminal_count(steps_left)))
+            return super()._plan(*args, steps_left=steps_left)
+
+    planner = Recording(scenario, horizon=4, terminal="time_left")
+    simulate(scenario, steps=5, seed=0, planner=planner)
+    span = planner.span
+    assert seen == [(n, float(max(n - span, 0))) for n in (5, 4, 3, 2, 1)]
+    assert planner.for_scenario(scenario).terminal == "time_left"

@@ -254,10 +254,10 @@ def _call_planner(planner, mode: str, P, H, S, team_sensors, priors, steps_left=
     """One planning call; in horizon mode a solver that raises falls back to the myopic step.
 
     ``steps_left``: the steps the mission has left, which a horizon planner's objective may
-    count (``terminal="time_left"``).
+    count (``terminal="time_left"``); passed only to a planner whose objective counts them.
     """
     try:
-        if mode == "horizon":
+        if mode == "horizon" and getattr(planner, "terminal", None) == "time_left":
             return planner._plan(P, H, S, team_sensors, priors, steps_left=steps_left)
         return planner._plan(P, H, S, team_sensors, priors)
     except RuntimeError as exc:  # CasADi reports solver and evaluation errors as RuntimeError

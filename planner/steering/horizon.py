@@ -441,9 +441,9 @@ class RecedingHorizonPlanner:
         """
         if sides is None:
             sides = self.myopic.safety.escape_sides(P, headings, S)
-        return self._with_sides(*self._parameter_base(P, headings, S, priors), sides)
+        return self._with_sides(*self._parameter_base(P, headings, S, priors, steps_left), sides)
 
-    def _parameter_base(self, P, headings, S, priors) -> tuple[np.ndarray, np.ndarray]:
+    def _parameter_base(self, P, headings, S, priors, steps_left=None) -> tuple[np.ndarray, np.ndarray]:
         """The parameter vector with the escape radii and sides left zero, and the loiter clearances ``now`` they take.
 
         Everything but the last ``2 U`` entries (:meth:`_with_sides` fills them in): the start

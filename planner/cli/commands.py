@@ -51,7 +51,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from ..studies.comparison import compare_results, format_table, planning_times
+    from ..studies.comparison import TARGET_AREAS, compare_results, format_gains, format_table, planning_times, target_gains
 
     scenario = _load_scenario(args.scenario)
     out = _check_out(Path(args.out) if args.out else _default_out(args.scenario, "-compare"), ("comparison.png",))
@@ -64,15 +64,18 @@ def cmd_compare(args) -> int:
         results[mode].save(out / mode)
     from .. import plotting
 
+    targets = tuple(sorted({*TARGET_AREAS, args.target_area}, reverse=True))
     with _phases(1, f"writing {out}", args.quiet) as begin:
         begin("comparison.png")
-        figure = _save(plotting.plot_comparison(results), out / "comparison.png")
+        figure = _save(plotting.plot_comparison(results, targets=targets), out / "comparison.png")
     rows = compare_results(results, args.target_area)
     print(f"{Path(args.scenario).name}: {args.steps} steps, seed {args.seed}, horizon H = {args.horizon}")
     table = format_table(rows, _team_names(scenario), args.target_area, planning=planning_times(results))
     width = len(table.splitlines()[0]) - 12 * len(results)
     print(table)
     print(f"  {'wall time [s]':{width - 2}}" + "".join(f"{_fmt(r.metadata.get('wall_time'), digits=3):>12}" for r in results.values()))
+    print("\ntime to each A_1sigma level, horizon against myopic (gain: the share of the myopic time saved):")
+    print(format_gains(target_gains(results, targets), _team_names(scenario)))
     _print(args, f"wrote {figure}, {out / 'myopic'}/result.*, {out / 'horizon'}/result.*")
     return 0
 

@@ -13,7 +13,7 @@ from .maps import plot_trajectories
 from .style import MODE_LINESTYLES, _check_result, _dt, _indices, _label_figure, _nothing_to_plot, run_label, _positive, _scenario_of, _team_indices, _team_label, team_color
 
 
-def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None, steps=None) -> Figure:
+def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None, steps=None, targets=None) -> Figure:
     """Trajectories of several runs side by side and their A_1sigma on one axes.
 
     Parameters
@@ -25,6 +25,10 @@ def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None,
     teams : sequence of int, optional
     steps : None, int or slice
         As in :func:`plot_trajectories`.
+    targets : sequence of float, optional
+        ``A_1sigma`` levels (m^2) to mark: a dotted line each, a marker where each run's
+        curve first reaches it, and a box with the first crossing of each run and team and
+        the gain of every later run over the first, ``(t_first - t_run) / t_first``.
 
     Returns
     -------
@@ -84,6 +88,8 @@ def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None,
                 linestyle=MODE_LINESTYLES[c % len(MODE_LINESTYLES)],
                 label=f"{name}, {_team_label(sc, i)}",
             )
+    if targets:
+        _mark_targets(area_ax, results, names, team_ids, sorted(targets, reverse=True), scenario)
     area_ax.set_yscale("log")
     area_ax.set_xlabel("time (s)")
     area_ax.set_ylabel(r"$A_{1\sigma}$ (m$^2$)")
@@ -92,3 +98,33 @@ def plot_comparison(results: Mapping[str, object], *, scenario=None, teams=None,
     area_ax.legend(fontsize="small", loc="upper right", ncol=max(1, n))
     return fig
 
+
+
+_CROSSING_MARKERS = ("o", "s", "^", "D")
+
+
+def _mark_targets(ax, results, names, team_ids, targets, scenario) -> None:
+    """Dotted lines at the ``targets``, markers at each run's first crossing, and the crossing times with the gains."""
+    times = {name: np.stack([results[name].time_to_area(a) for a in targets]) for name in names}  # (targets, N)
+    for a in targets:
+        ax.axhline(a, color="0.45", linestyle=":", linewidth=0.9, zorder=0)
+    for c, name in enumerate(names):
+        for t, a in enumerate(targets):
+            for i in team_ids:
+                if np.isfinite(times[name][t, i]):
+                    ax.plot(times[name][t, i], a, _CROSSING_MARKERS[c % len(_CROSSING_MARKERS)], color=team_color(i),
+                            markerfacecolor="white", markersize=6, zorder=5)
+    sc = _scenario_of(results[names[0]], scenario)
+    levels = " / ".join(f"{a:g}" for a in targets)
+    lines = [f"time to A_1sigma = {levels} m^2"]
+    for i in team_ids:
+        base = times[names[0]][:, i]
+        for c, name in enumerate(names):
+            cells = " / ".join(f"{v:.0f}" if np.isfinite(v) else "never" for v in times[name][:, i])
+            text = f"{_team_label(sc, i)}, {name}: {cells} s"
+            if c:
+                gains = [f"{100 * (b - v) / b:+.1f} %" if np.isfinite(b) and np.isfinite(v) and b > 0 else "-" for b, v in zip(base, times[name][:, i])]
+                text += f" ({' / '.join(gains)} against {names[0]})"
+            lines.append(text)
+    ax.text(0.01, 0.02, "\n".join(lines), transform=ax.transAxes, fontsize="small", va="bottom", ha="left", family="monospace",
+            bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.85, "edgecolor": "0.7"})

@@ -158,6 +158,14 @@ class SimulationResult:
         """``(steps+1, N)`` root of :attr:`squared_error`, m."""
         return np.sqrt(self.squared_error)
 
+    def time_to_area(self, target_area: float) -> np.ndarray:
+        """``(N,)`` first time (s) each team's :attr:`area_1sigma` is at or below ``target_area`` (m^2); ``inf`` if never."""
+        dt = float(self.scenario.dt) if self.scenario is not None else 1.0
+        below = np.asarray(self.area_1sigma) <= target_area
+        first = np.argmax(below, axis=0).astype(float)
+        first[~below.any(axis=0)] = np.inf
+        return first * dt
+
 
 def save_result(result: SimulationResult, out_dir: str | os.PathLike) -> Path:
     """Write ``result.npz`` and ``result.json`` into ``out_dir`` (created if needed); returns ``out_dir``."""

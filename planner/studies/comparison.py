@@ -18,13 +18,13 @@ About a 2.5 cm x 1.3 cm 1-sigma ellipse at the paper's noise levels, reached aft
 """
 
 
+TARGET_AREAS = (1e-3, 1e-4)
+"""m^2: the ``A_1sigma`` levels whose first crossings :func:`target_gains` compares (issue 12's quality target)."""
+
+
 def time_to_target(result, target_area: float) -> np.ndarray:
-    """First time (s) each team's ``A_1sigma`` is at or below ``target_area``; ``inf`` if never."""
-    dt = float(result.scenario.dt) if result.scenario is not None else 1.0
-    below = np.asarray(result.area_1sigma) <= target_area
-    first = np.argmax(below, axis=0).astype(float)
-    first[~below.any(axis=0)] = math.inf
-    return first * dt
+    """First time (s) each team's ``A_1sigma`` is at or below ``target_area``; ``inf`` if never (:meth:`SimulationResult.time_to_area`)."""
+    return result.time_to_area(target_area)
 
 
 def mean_log_det(result) -> np.ndarray:
@@ -33,6 +33,78 @@ def mean_log_det(result) -> np.ndarray:
     ``A_1sigma = pi / sqrt(det)``, so this is ``mean(2 log(pi / A_1sigma))``.
     """
     return np.mean(2.0 * np.log(math.pi / np.asarray(result.area_1sigma)), axis=0)
+
+
+@dataclass(frozen=True)
+class TargetGain:
+    """When one team reached one ``A_1sigma`` level in two modes, and the gain of the second.
+
+    ``gain`` is ``(base_s - other_s) / base_s``: the fraction of the base mode's time the
+    other mode saves (positive: the other mode, the horizon, is sooner); ``nan`` unless both
+    reached the level, ``-inf`` if only the base did, ``inf`` if only the other did.
+    """
+
+    team: int
+    target_area_m2: float
+    base: str
+    other: str
+    base_s: float
+    other_s: float
+
+    @property
+    def gain(self) -> float:
+        b, o = self.base_s, self.other_s
+        if math.isfinite(b) and math.isfinite(o):
+            return (b - o) / b if b > 0 else (0.0 if o == b else -math.inf)
+        if math.isfinite(b):
+            return -math.inf
+        return math.inf if math.isfinite(o) else math.nan
+
+    @property
+    def no_later(self) -> bool:
+        """The other mode reached the level no later than the base mode (or neither reached it)."""
+        return self.other_s <= self.base_s or not (math.isfinite(self.base_s) or math.isfinite(self.other_s))
+
+
+def target_gains(results: dict, targets=TARGET_AREAS, base: str = "myopic", other: str = "horizon") -> list[TargetGain]:
+    """Per team and target level, the first crossing in mode ``base`` and in mode ``other``."""
+    _checked(results)
+    for key in (base, other):
+        if key not in results:
+            raise ValueError(f"results has no {key!r} run (it has {sorted(results)})")
+    times = {key: np.stack([time_to_target(results[key], a) for a in targets]) for key in (base, other)}
+    n_teams = times[base].shape[1]
+    return [
+        TargetGain(team=i, target_area_m2=float(a), base=base, other=other, base_s=float(times[base][t, i]), other_s=float(times[other][t, i]))
+        for i in range(n_teams)
+        for t, a in enumerate(targets)
+    ]
+
+
+def format_gain(gain: float) -> str:
+    """``"+12.3 %"``, ``"-4.0 %"``; ``"only <base>"`` / ``"only <other>"`` / ``"-"`` where one or neither reached the level."""
+    if math.isnan(gain):
+        return "-"
+    if math.isinf(gain):
+        return "base only" if gain < 0 else "other only"
+    return f"{100 * gain:+.1f} %"
+
+
+def format_gains(gains: list[TargetGain], team_names=None) -> str:
+    """The time to each target level per team and mode, with the gain, as a plain-text table."""
+    if not gains:
+        return ""
+    base, other = gains[0].base, gains[0].other
+    head = ("team", "A_1sigma [m^2]", f"{base} [s]", f"{other} [s]", f"{other} sooner by")
+    rows = []
+    for g in gains:
+        name = team_names[g.team] if team_names else f"team {g.team + 1}"
+        cells = [f"{t:.0f}" if math.isfinite(t) else "never" for t in (g.base_s, g.other_s)]
+        label = format_gain(g.gain).replace("base", base).replace("other", other)
+        rows.append((name, f"{g.target_area_m2:g}", *cells, label))
+    widths = [max(len(r[c]) for r in (head, *rows)) for c in range(len(head))]
+    line = lambda r: "  ".join(f"{v:<{w}}" if c == 0 else f"{v:>{w}}" for c, (v, w) in enumerate(zip(r, widths)))  # noqa: E731
+    return "\n".join([line(head), *(line(r) for r in rows)])
 
 
 @dataclass(frozen=True)

@@ -198,7 +198,7 @@ def markdown(table: dict, lengths=LENGTHS) -> str:
     """Two Markdown tables: the geometry of the 4000-step runs, and the deviations per experiment."""
     first = min(lengths)
     lines = [
-        f"| scenario, team (sensors) | optimal (docs/paper-notes.md) | sorted gaps, mean over time | gaps of the mean bearings | swing of each bearing | largest range / d |",
+        "| scenario, team (sensors) | optimal (docs/paper-notes.md) | sorted gaps, mean over time | gaps of the mean bearings | swing of each bearing | largest range / d |",
         "|---|---|---|---|---|---|",
     ]
     for name, t in table.items():

@@ -16,9 +16,9 @@ import math
 import numpy as np
 import pytest
 
-from helpers import PAPER_NOISE, close_scenario
+from helpers import close_scenario
 from models import NoiseModel
-from planner import Scenario, Team, Threat, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict, simulate
+from planner import Scenario, dump_scenario_toml, load_scenario, scenario_from_dict, scenario_to_dict, simulate
 from planner.events import EVENT_TYPES, GpsNoise, MeasurementOutlier, SensorDropout, UavLost, event_from_dict, event_to_dict
 from planner.scenario import ScenarioError, ScenarioTypeError
 from planner.closed_loop.faults import outlier_offset as _outlier_offset

@@ -36,28 +36,22 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from models._checks import COMPILED_CACHE_SIZE, as_float
-from models.fim import build_fim
-
-from .._kernel import BufferedFunction
 from ..scenario.layout import check_plan_inputs, layout_of
+from .horizon_certify import certified, first_node_only, myopic_step
 from .horizon_forms import LiftedForm, StagewiseForm
-from .horizon_nlp import DEFAULT_IPOPT, KM, _all_pairs, _build, default_blocks, pack
+from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
+from .horizon_parameters import HorizonParameters
+from .horizon_settings import TERMINALS, horizon_settings
 from .kinematics import keep_out_step, wrap_angle
 from .myopic import MyopicPlanner
 from .nlp_geometry import geometry_of
-from .safety import BUFFER, LEFT, RIGHT, turn_centres
 from .stagewise_nlp import SOLVERS, build_stagewise
 
 __all__ = ["DEFAULT_IPOPT", "SOLVERS", "TERMINALS", "HorizonPlan", "RecedingHorizonPlanner", "default_blocks"]
-
-TERMINALS = ("fixed", "time_left")
-"""What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
 log = logging.getLogger(__name__)
 
@@ -207,63 +201,27 @@ class RecedingHorizonPlanner:
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
-        if solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-        self.min_separation = scenario.min_separation if min_separation is None else as_float("min_separation", min_separation, nonnegative=True)
-        for name, options in (("solver_options", solver_options), ("ipopt_options", ipopt_options)):
-            if options is not None and not isinstance(options, dict):
-                raise TypeError(f"{name} must be a dict, got {type(options).__name__}")
-        for name, flag in (("hard_threats", hard_threats), ("warm_start", warm_start), ("jit", jit), ("rescue", rescue)):
-            if not isinstance(flag, (bool, np.bool_)):
-                raise TypeError(f"{name} must be True or False, got {type(flag).__name__} {flag!r}")
-        if terminal not in TERMINALS:
-            raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
-        if terminal == "time_left" and terminal_steps is not None:
-            raise ValueError("terminal_steps applies to terminal='fixed'; terminal='time_left' counts the steps left in the mission")
-        if jit and solver != "fatrop":
-            raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
-        if constraint_set is None:
-            constraint_set = "all" if solver == "fatrop" else "adaptive"
-        if constraint_set not in ("all", "adaptive"):
-            raise ValueError(f"constraint_set must be 'all' or 'adaptive', got {constraint_set!r}")
+        settings = horizon_settings(
+            scenario, horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient, min_separation=min_separation,
+            hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
+            ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
+            rescue=rescue,
+        )
         self.scenario = scenario
-        self.horizon = int(horizon)
-        self._settings = dict(horizon=horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient,
-                              min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
-                              terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
-                              circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue)
-        self.solver = solver
-        self.jit = bool(jit)
-        self.constraint_set = constraint_set
-        if blocks is None:
-            blocks = default_blocks(self.horizon)
-        try:
-            blocks = tuple(int(b) for b in blocks) if not isinstance(blocks, str) else blocks
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"blocks must be a sequence of {self.horizon} whole step counts, got {blocks!r}") from exc
-        if isinstance(blocks, str) or len(blocks) != self.horizon or blocks[0] != 1 or any(b < 1 for b in blocks):
-            raise ValueError(f"blocks must give {self.horizon} whole step counts >= 1, the first 1, got {blocks!r}")
-        self._full = self._config(blocks)
-        self._reduced = None
-        if circle_horizon is not None:
-            if isinstance(circle_horizon, bool) or not isinstance(circle_horizon, (int, np.integer)) or not 1 <= circle_horizon <= horizon:
-                raise ValueError(f"circle_horizon must be a whole number in [1, horizon], got {circle_horizon!r}")
-            self._reduced = self._config(default_blocks(int(circle_horizon)))
-        self.circle_horizon = None if circle_horizon is None else int(circle_horizon)
-        self.circle_distance = as_float("circle_distance", circle_distance, nonnegative=True)
+        self._settings = settings.arguments
+        self.horizon, self.solver, self.jit, self.constraint_set = settings.horizon, settings.solver, settings.jit, settings.constraint_set
+        self.min_separation, self.hard_threats, self.warm_start = settings.min_separation, settings.hard_threats, settings.warm_start
+        self.circle_horizon, self.circle_distance = settings.circle_horizon, settings.circle_distance
+        self.terminal, self.terminal_steps, self._fixed_terminal = settings.terminal, settings.terminal_steps, settings.fixed_terminal
+        self._full = self._config(settings.blocks)
+        self._reduced = None if settings.circle_blocks is None else self._config(settings.circle_blocks)
         self._use(self._full)
-        self.hard_threats = bool(hard_threats)
-        self.warm_start = bool(warm_start)
-        self.terminal_steps = 3.0 * self.span if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
-        self._fixed_terminal = terminal_steps is not None
-        self.terminal = terminal
         self._steps_left = None  # of the call in progress (terminal="time_left")
         self.geometry = geometry_of(scenario, hard_threats=self.hard_threats)
         counts = self.geometry.counts()
         self.geometry_counts = tuple(sorted(counts.items()))
         self._geometry_p = self.geometry.parameters(**counts)
+        self._vector = HorizonParameters(self.layout, self.myopic, self._geometry_p)
         options = dict(DEFAULT_IPOPT)
         options.update(ipopt_options or {})
         if solver == "ipopt":
@@ -280,7 +238,6 @@ class RecedingHorizonPlanner:
         self._team_sensors_now = None
         self.builds = 0
         self.jit_used = False  # the last solve ran compiled callbacks
-        self._fim_kernels = OrderedDict()  # team sensors -> buffered build_fim
 
     def for_scenario(self, scenario) -> "RecedingHorizonPlanner":
         """A planner of the same settings for another scenario (the closed loop's re-plans after a UAV is lost)."""
@@ -409,28 +366,7 @@ class RecedingHorizonPlanner:
 
     def certified(self, plan: HorizonPlan, P, headings, S, team_sensors, priors, active=None, gps_sigma=None) -> HorizonPlan:
         """``plan`` if the safety layer certifies its first step; else the certified myopic step."""
-        safety = self.myopic.safety
-        U = plan.positions.shape[0]
-        if not safety.enforcing:  # paper mode: nothing beyond the keep-out to certify; flags only
-            safe = safety.certify(P, headings, plan.headings, S, active=active, proposed_positions=plan.positions)
-            return replace(plan, safety_changed=safe.changed, unsafe=safe.unsafe)
-        if not plan.fallback and safety.admissible(P, headings, plan.headings, S, active=active, gps_sigma=gps_sigma, proposed_positions=plan.positions):
-            return replace(plan, safety_changed=np.zeros(U, dtype=bool), unsafe=np.zeros(U, dtype=bool))
-        status = plan.status
-        if not plan.fallback:
-            log.info("horizon step failed certification; the certified myopic step instead")
-            self.discard_plan()
-            step = self.myopic._plan(P, headings, S, team_sensors, np.zeros_like(priors))
-            status = f"{status} (failed certification: myopic step)"
-            plan = replace(plan, positions=step.positions, headings=step.headings, keep_out_active=step.keep_out_active,
-                           singular=step.singular, fallback=True, success=False)
-        safe = safety.certify(P, headings, plan.headings, S, active=active, gps_sigma=gps_sigma, proposed_positions=plan.positions)
-        trajectory = np.full_like(plan.trajectory, np.nan)
-        trajectory[0] = safe.positions
-        heading_traj = np.full_like(plan.heading_trajectory, np.nan)
-        heading_traj[0] = safe.headings
-        return replace(plan, positions=safe.positions, headings=safe.headings, trajectory=trajectory, heading_trajectory=heading_traj,
-                       status=status, safety_changed=safe.changed, unsafe=safe.unsafe)
+        return certified(self, plan, P, headings, S, team_sensors, priors, active=active, gps_sigma=gps_sigma)
 
     def _parameters(self, P, headings, S, priors, sides=None, steps_left=None) -> np.ndarray:
         """The NLP's parameter vector (same for both forms): state, information, weights, limits, geometry, sides.
@@ -448,90 +384,15 @@ class RecedingHorizonPlanner:
 
         Everything but the last ``2 U`` entries (:meth:`_with_sides` fills them in): the start
         of a solve (the rollout, the lifted information) does not depend on them, so a call
-        builds this once and the sides are chosen after the start is known.
+        builds this once and the sides are chosen after the start is known
+        (:class:`~planner.steering.horizon_parameters.HorizonParameters`).
         """
-        lay = self.layout
         terminal = self.terminal_count(self._steps_left if steps_left is None else steps_left)
-        # Normalise each team's information by its prior's scale (or one step's, with no
-        # prior) so the lifted entries are O(1); log det only shifts by a constant.
-        planned = np.array(
-            [(self.span + terminal) * np.trace(self._fim(self._team_sensors_now[i])(P[sl], S[i], lay.noise_vector)[0]) for i, sl in enumerate(lay.slices)]
-        )
-        gathered = np.array([np.trace(prior) for prior in priors])
-        scales = np.where(gathered > 0, gathered, np.maximum(planned, 1e-300))
-        # The gradient of log det(prior + planned) shrinks like planned / (prior + planned)
-        # as information accumulates; the range force and soft factors are weighted by the
-        # same share, so they keep the balance they have in the paper's one-step objective.
-        weights = planned / np.maximum(planned + gathered, 1e-300)
-        prior_block = np.concatenate(list(priors), axis=1)
-        now = self._loiter_clearances(P, headings, S)
-        keep_out = self._keep_out_radii(now)
-        # The separation kept by the NLP: the scenario's plus the safety layer's first buffer
-        # and a metre for the solver's tolerance, so a converged plan certifies.
-        separation = self.min_separation + 2.0 * BUFFER if self.min_separation > 0 else 1e-3
-        parts = [
-            P / KM,
-            headings,
-            S,
-            prior_block,
-            scales,
-            weights,
-            np.array([terminal]),
-            lay.noise_vector,
-            lay.betas,
-            lay.threat_centers / KM,
-            lay.threat_kappas / KM,
-            np.array([lay.clearance / KM]),
-            keep_out / KM,
-            np.array([separation / KM]),
-            np.array([lay.step_length / KM]),
-            np.array([lay.max_turn]),
-        ]
-        base = np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
-        return np.concatenate([base, self._geometry_p, np.zeros(2 * lay.n_uavs)]), now
-
-    def _fim(self, sensors) -> BufferedFunction:
-        """The compiled hybrid FIM of one team's sensors, called through buffers (this planner's own)."""
-        kernel = self._fim_kernels.get(sensors)
-        if kernel is None:
-            kernel = self._fim_kernels[sensors] = BufferedFunction(build_fim(tuple(sensors)))
-            while len(self._fim_kernels) > COMPILED_CACHE_SIZE:
-                self._fim_kernels.popitem(last=False)
-        return kernel
+        return self._vector.base(P, headings, S, priors, self._team_sensors_now, self.span, terminal, self.min_separation)
 
     def _with_sides(self, base, now, sides) -> np.ndarray:
         """``base`` (from :meth:`_parameter_base`) with the escape radii of ``sides`` and the sides themselves."""
-        U = self.layout.n_uavs
-        p = base.copy()
-        p[-2 * U : -U] = self._escape_radius(now, sides) / KM
-        p[-U:] = sides
-        return p
-
-    def _loiter_clearances(self, P, headings, S) -> np.ndarray:
-        """(U, 2) m: how far each UAV's left and right loiter circles now keep from its team's estimate (less half a buffer).
-
-        What the keep-out rows may ask (:meth:`_keep_out_radii`, :meth:`_escape_radius`): nodes
-        keep the team's keep-out radius plus the planners' margin; the node-1 escape circle
-        (see :func:`~planner.steering.nlp_geometry.escape_rows`) the radius plus the buffer
-        (the safety layer's exact tier). Where the UAV's current loiter circles are already
-        closer (the estimate moved), neither asks more than they keep (the escape circle: the
-        one on its side; the nodes: the farther one), so that loitering meets the rows and the
-        NLP has a solution.
-        """
-        safety = self.myopic.safety
-        centres, _ = turn_centres(P, headings, safety.R, safety.phi)
-        return np.linalg.norm(centres - S[self.layout.team_of_uav][:, None], axis=-1) - safety.R - 0.5 * BUFFER
-
-    def _keep_out_radii(self, now) -> np.ndarray:
-        """Per UAV, m: the keep-out radius its nodes keep (``now`` from :meth:`_loiter_clearances`)."""
-        lay = self.layout
-        return np.minimum(lay.hard_radii[lay.team_of_uav] + self.myopic.keep_out_margin, now.max(axis=1))
-
-    def _escape_radius(self, now, sides) -> np.ndarray:
-        """Per UAV, m: the keep-out radius its node-1 escape circle on side ``sides`` clears."""
-        lay = self.layout
-        mine = now[np.arange(lay.n_uavs), np.where(np.asarray(sides) > 0, LEFT, RIGHT)]
-        return np.minimum(lay.hard_radii[lay.team_of_uav] + BUFFER, mine)
+        return self._vector.with_sides(base, now, sides)
 
     def _rollout(self, P, headings, S, team_sensors) -> np.ndarray:
         """Per-step headings (span, U) of the myopic planner flown over the horizon, estimates held."""
@@ -549,10 +410,9 @@ class RecedingHorizonPlanner:
     def _plan(self, P, headings, S, team_sensors, priors, steps_left=None) -> HorizonPlan:
         t0 = time.perf_counter()
         self._steps_left = steps_left
-        lay = self.layout
         if self._reduced is not None:
             self._use(self._reduced if self.circling(P, S) else self._full)
-        U, Hn = lay.n_uavs, self._nodes
+        Hn = self._nodes
         constraints = self._constraint_set(P, S)
         problem = self.problem(team_sensors, constraints)
         self._team_sensors_now = team_sensors
@@ -572,37 +432,18 @@ class RecedingHorizonPlanner:
         self.jit_used = out.jit
         solver = self.solver
         if not out.accepted and self._rescue is not None:
-            # IPOPT (with its feasibility restoration) from the same start, on the lifted NLP.
-            lifted = self._rescue.problem(tuple(team_sensors), constraints)
-            rescued = self._rescue.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
-            log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)
-            rescued.status = f"{out.status}; ipopt: {rescued.status}"
-            rescued.iterations += out.iterations
-            rescued.solver_time += out.solver_time
-            if rescued.accepted:
-                form, problem, solver = self._rescue, lifted, "ipopt"
-            out = rescued
-        singular = np.zeros(lay.n_teams, dtype=bool)
+            out, form, problem, solver = self._rescued(out, form, problem, team_sensors, constraints, start_psi, start_pos, p)
         if out.accepted:
             self._previous = ((team_sensors, constraints), out.x, out.lam_x, out.lam_g)
             self._previous_headings = headings.copy()
             self._previous_problem, self._previous_blocks, self._form_of_previous = problem, self.blocks, form
-            psi, trajectory = form.nodes(problem, out.x)
-            heading_traj = wrap_angle(psi)
-            # The NLP sees only H steps: the executed state must also leave a turn that keeps out for ever.
-            new_p, new_h, constrained = keep_out_step(
-                P, headings, psi[0], S[lay.team_of_uav], lay.hard_radii[lay.team_of_uav],
-                step_length=lay.step_length, max_turn=lay.max_turn, margin=self.myopic.keep_out_margin, commit_band=0.0,
-            )
+            new_p, new_h, constrained, singular, trajectory, heading_traj = self._executed(form, problem, out.x, P, headings, S)
         else:
             self._previous = None
             log.info("horizon step fell back to the myopic step: %s", out.status)
-            step = self.myopic._plan(P, headings, S, team_sensors, np.zeros_like(priors))
+            step = myopic_step(self.myopic, P, headings, S, team_sensors, priors)
             new_p, new_h, constrained, singular = step.positions, step.headings, step.keep_out_active, step.singular
-            trajectory = np.full((Hn, U, 2), np.nan)
-            trajectory[0] = new_p
-            heading_traj = np.full((Hn, U), np.nan)
-            heading_traj[0] = new_h
+            trajectory, heading_traj = first_node_only(Hn, new_p, new_h)
         return HorizonPlan(
             positions=new_p,
             headings=new_h,
@@ -623,3 +464,35 @@ class RecedingHorizonPlanner:
             jit=out.jit and solver == "fatrop",
             nodes=Hn,
         )
+
+    def _rescued(self, out, form, problem, team_sensors, constraints, start_psi, start_pos, p):
+        """A failed fatrop solve retried by IPOPT (with its feasibility restoration) from the same start, on the lifted NLP.
+
+        Returns ``(solution, form, problem, solver)``: the rescue's solution (its status, iterations
+        and solver time include fatrop's), and the form, problem and solver name of the plan:
+        the rescue's if it was accepted, else the ones given.
+        """
+        lifted = self._rescue.problem(tuple(team_sensors), constraints)
+        rescued = self._rescue.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
+        log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)
+        rescued.status = f"{out.status}; ipopt: {rescued.status}"
+        rescued.iterations += out.iterations
+        rescued.solver_time += out.solver_time
+        if rescued.accepted:
+            return rescued, self._rescue, lifted, "ipopt"
+        return rescued, form, problem, self.solver
+
+    def _executed(self, form, problem, x, P, headings, S):
+        """The first step of an accepted solution ``x``, kept out of the keep-out for ever, and the planned nodes.
+
+        Returns ``(positions, headings, keep_out_active, singular, trajectory, heading_trajectory)``.
+        """
+        lay = self.layout
+        psi, trajectory = form.nodes(problem, x)
+        heading_traj = wrap_angle(psi)
+        # The NLP sees only H steps: the executed state must also leave a turn that keeps out for ever.
+        new_p, new_h, constrained = keep_out_step(
+            P, headings, psi[0], S[lay.team_of_uav], lay.hard_radii[lay.team_of_uav],
+            step_length=lay.step_length, max_turn=lay.max_turn, margin=self.myopic.keep_out_margin, commit_band=0.0,
+        )
+        return new_p, new_h, constrained, np.zeros(lay.n_teams, dtype=bool), trajectory, heading_traj

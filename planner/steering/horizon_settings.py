@@ -1,0 +1,125 @@
+"""The receding-horizon planner's options, checked and put in their working form.
+
+:func:`horizon_settings` checks every keyword argument of
+:class:`~planner.steering.horizon.RecedingHorizonPlanner` (in the order the planner always
+checked them, so the first bad option is the one named) and returns a
+:class:`HorizonSettings`: the values the planner keeps, with defaults filled in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models._checks import as_float
+
+from .horizon_nlp import default_blocks
+from .stagewise_nlp import SOLVERS
+
+TERMINALS = ("fixed", "time_left")
+"""What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
+
+
+@dataclass(frozen=True)
+class HorizonSettings:
+    """The checked options of one planner (see :class:`~planner.steering.horizon.RecedingHorizonPlanner`).
+
+    Attributes
+    ----------
+    horizon : int
+    solver : str
+    min_separation : float, m
+        The scenario's where the option was not given.
+    constraint_set : str
+        ``"all"`` or ``"adaptive"``, the solver's default where not given.
+    blocks : tuple of int
+        Steps per node of the full horizon.
+    circle_blocks : tuple of int or None
+        Steps per node while circling (``circle_horizon`` given).
+    circle_horizon : int or None
+    circle_distance : float, m
+    terminal_steps : float
+        The fixed terminal count (three spans of ``blocks`` where not given).
+    fixed_terminal : bool
+        ``terminal_steps`` was given.
+    arguments : dict
+        The keyword arguments as given (``constraint_set`` with its default filled in): what
+        :meth:`~planner.steering.horizon.RecedingHorizonPlanner.for_scenario` passes on.
+    """
+
+    horizon: int
+    solver: str
+    jit: bool
+    min_separation: float
+    constraint_set: str
+    blocks: tuple
+    circle_blocks: tuple | None
+    circle_horizon: int | None
+    circle_distance: float
+    hard_threats: bool
+    warm_start: bool
+    terminal_steps: float
+    fixed_terminal: bool
+    terminal: str
+    arguments: dict
+
+
+def _check_flags(solver_options, ipopt_options, **flags) -> None:
+    for name, options in (("solver_options", solver_options), ("ipopt_options", ipopt_options)):
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"{name} must be a dict, got {type(options).__name__}")
+    for name, flag in flags.items():
+        if not isinstance(flag, (bool, np.bool_)):
+            raise TypeError(f"{name} must be True or False, got {type(flag).__name__} {flag!r}")
+
+
+def _check_blocks(blocks, horizon: int) -> tuple:
+    if blocks is None:
+        blocks = default_blocks(horizon)
+    try:
+        blocks = tuple(int(b) for b in blocks) if not isinstance(blocks, str) else blocks
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"blocks must be a sequence of {horizon} whole step counts, got {blocks!r}") from exc
+    if isinstance(blocks, str) or len(blocks) != horizon or blocks[0] != 1 or any(b < 1 for b in blocks):
+        raise ValueError(f"blocks must give {horizon} whole step counts >= 1, the first 1, got {blocks!r}")
+    return blocks
+
+
+def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
+                     terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue) -> HorizonSettings:
+    """Check the planner's options (raising on the first bad one) and fill in their defaults."""
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    separation = scenario.min_separation if min_separation is None else as_float("min_separation", min_separation, nonnegative=True)
+    _check_flags(solver_options, ipopt_options, hard_threats=hard_threats, warm_start=warm_start, jit=jit, rescue=rescue)
+    if terminal not in TERMINALS:
+        raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
+    if terminal == "time_left" and terminal_steps is not None:
+        raise ValueError("terminal_steps applies to terminal='fixed'; terminal='time_left' counts the steps left in the mission")
+    if jit and solver != "fatrop":
+        raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
+    if constraint_set is None:
+        constraint_set = "all" if solver == "fatrop" else "adaptive"
+    if constraint_set not in ("all", "adaptive"):
+        raise ValueError(f"constraint_set must be 'all' or 'adaptive', got {constraint_set!r}")
+    arguments = dict(horizon=horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient,
+                     min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
+                     terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
+                     circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue)
+    full = _check_blocks(blocks, int(horizon))
+    circle_blocks = None
+    if circle_horizon is not None:
+        if isinstance(circle_horizon, bool) or not isinstance(circle_horizon, (int, np.integer)) or not 1 <= circle_horizon <= horizon:
+            raise ValueError(f"circle_horizon must be a whole number in [1, horizon], got {circle_horizon!r}")
+        circle_blocks = default_blocks(int(circle_horizon))
+    distance = as_float("circle_distance", circle_distance, nonnegative=True)
+    fixed = 3.0 * int(sum(full)) if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
+    return HorizonSettings(
+        horizon=int(horizon), solver=solver, jit=bool(jit), min_separation=separation, constraint_set=constraint_set, blocks=full,
+        circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
+        hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
+        terminal=terminal, arguments=arguments,
+    )

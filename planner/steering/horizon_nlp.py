@@ -36,10 +36,10 @@ import casadi as ca
 import numpy as np
 
 from models.fim import hybrid_fim_sx
-from models.noise import NOISE_SIZE
 from models.objective import range_force_sx, soft_factors_sx
 
-from .nlp_geometry import escape_rows, geometry_rows, geometry_symbols
+from .nlp_geometry import geometry_rows
+from .nlp_parameters import Rows, parameter_symbols
 
 log = logging.getLogger(__name__)
 
@@ -103,56 +103,29 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
     U, N, Hn = sum(sizes), len(sizes), len(blocks)
-    keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
-    sep_pairs = _all_pairs(U) if sep_pairs is None else tuple(sep_pairs)
-    escape_pairs = sep_pairs if escape_pairs is None else tuple(escape_pairs)
-    p0 = ca.SX.sym("uav_positions_km", U, 2)
-    psi0 = ca.SX.sym("uav_headings", U)
-    S_m = ca.SX.sym("emitter_estimates", N, 2)  # metres: the FIM differentiates with respect to it
-    S = S_m / KM
-    priors = ca.SX.sym("fim_priors", 2, 2 * N)
-    scales = ca.SX.sym("fim_scales", N)
-    weights = ca.SX.sym("shaping_weights", N)
-    tail = ca.SX.sym("terminal_steps")
-    noise = ca.SX.sym("noise", NOISE_SIZE)
-    betas = ca.SX.sym("betas", N)
-    centers = ca.SX.sym("threat_centers_km", n_threats, 2)
-    kappas = ca.SX.sym("threat_kappas_km", n_threats)
-    rho = ca.SX.sym("clearance_km")
-    radii = ca.SX.sym("keep_out_radii_km", U)  # per UAV: its team's keep-out radius, with the margin the plan keeps
-    min_sep = ca.SX.sym("min_separation_km")
-    step = ca.SX.sym("step_length_km")
-    max_turn = ca.SX.sym("max_turn")
+    keep_uavs, sep_pairs, escape_pairs = _constrained(U, keep_uavs, sep_pairs, escape_pairs)
     counts = dict(geometry_counts)
-    geometry = geometry_symbols(**counts)
-    escape_radii = ca.SX.sym("escape_radii_km", U)  # per UAV, the keep-out radius its escape circle clears
-    sides = ca.SX.sym("escape_sides", U)
-    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn, *geometry, escape_radii, sides]
-    ext = list(blocks) + [blocks[-1]]
-    inflation = [step * max(ext[k], ext[k + 1]) / 2 for k in range(Hn)]
+    sym = parameter_symbols(U, N, n_threats, counts)
+    S_m, step, weights = sym.S_m, sym.step, sym.weights
+    S = S_m / KM
+    inflation = _inflation(step, blocks)
 
     psi = [ca.SX.sym(f"psi_{k}", U) for k in range(Hn)]
     X = [ca.SX.sym(f"x_{k}", U) for k in range(Hn)]
     Y = [ca.SX.sym(f"y_{k}", U) for k in range(Hn)]
     lifted = [ca.SX.sym(f"info_{i}", 3) for i in range(N)]
 
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    rows = [list(range(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:])]
-    team_of = np.repeat(np.arange(N), sizes)
+    rows, team_of = _team_rows(sizes)
     objective = ca.SX(0)
-    info_sum = [priors[:, 2 * i : 2 * i + 2] for i in range(N)]
-    g, lbg, ubg = [], [], []
-
-    def add(expr, lo, hi):
-        g.append(expr)
-        lbg.extend([lo] * expr.numel())
-        ubg.extend([hi] * expr.numel())
+    info_sum = [sym.priors[:, 2 * i : 2 * i + 2] for i in range(N)]
+    out = Rows()
+    add = out.add
 
     for k in range(Hn):
         Pk = ca.horzcat(X[k], Y[k])
-        prev_psi = psi0 if k == 0 else psi[k - 1]
-        prev_x = p0[:, 0] if k == 0 else X[k - 1]
-        prev_y = p0[:, 1] if k == 0 else Y[k - 1]
+        prev_psi = sym.psi0 if k == 0 else psi[k - 1]
+        prev_x = sym.p0[:, 0] if k == 0 else X[k - 1]
+        prev_y = sym.p0[:, 1] if k == 0 else Y[k - 1]
         m = int(blocks[k])
         add(psi[k] - prev_psi, -np.inf, np.inf)  # bounds (m * max_turn) set at solve time
         # A node of m steps turns at a constant rate: an exact arc of m chords.
@@ -160,24 +133,22 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         add(X[k] - prev_x - step * sum(ca.cos(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
         add(Y[k] - prev_y - step * sum(ca.sin(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
         # m measurements, counted at the node (the arc's end); the terminal ones at the last.
-        weight = m + (tail if k == Hn - 1 else 0)
-        for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho)):
+        weight = m + (sym.tail if k == Hn - 1 else 0)
+        for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, S_m, sym.noise, sym.betas, sym.centers, sym.kappas, sym.rho)):
             info_sum[i] = info_sum[i] + weight * fim
             objective += weights[i] * m * shaping / sum(blocks)
-        for block in _clearances(X[k], Y[k], S, radii, team_of, keep_uavs, sep_pairs, min_sep):
+        for block in _clearances(X[k], Y[k], S, sym.radii, team_of, keep_uavs, sep_pairs, sym.min_sep):
             add(block, 1.0, np.inf)
-        for expr, lo, hi in geometry_rows(X[k], Y[k], inflation[k], geometry, counts):
+        for expr, lo, hi in geometry_rows(X[k], Y[k], inflation[k], sym.geometry, counts):
             add(expr, lo, hi)
     # Node 1 keeps its escape circles (the safety layer's certification), after every node's rows.
     n_escape = 0
-    for expr, lo, hi in escape_rows(X[0], Y[0], psi[0], sides, p0[:, 0], p0[:, 1], step, max_turn, pairs=escape_pairs, min_sep=min_sep,
-                                    keep=keep_uavs, keep_centres=[S[int(team_of[a]), :].T for a in range(U)],
-                                    keep_radii=[escape_radii[a] for a in range(U)], symbols=geometry, counts=counts):
+    for expr, lo, hi in sym.escape_rows(X[0], Y[0], psi[0], S, team_of, keep_uavs, escape_pairs, counts):
         add(expr, lo, hi)
         n_escape += int(expr.numel())
     consistent = []
     for i in range(N):
-        F = info_sum[i] / scales[i]
+        F = info_sum[i] / sym.scales[i]
         entries = ca.vertcat(F[0, 0], F[0, 1], F[1, 1])
         consistent.append(entries)
         add(lifted[i] - entries, 0.0, 0.0)
@@ -185,11 +156,18 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         objective += ca.log(a * c - b * b)
 
     x = ca.vertcat(*[ca.vertcat(psi[k], X[k], Y[k]) for k in range(Hn)], *lifted)
-    p = ca.vertcat(*[ca.vec(q) for q in params])
-    g = ca.vertcat(*g)
+    problem = _lifted_problem(x, sym.vector(), objective, consistent, out, ipopt_items, U=U, N=N, Hn=Hn, n_escape=n_escape)
+    object.__setattr__(problem, "build_time", time.perf_counter() - t0)
+    log.info("built horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s", U, Hn, problem.n_x, problem.n_g, problem.build_time)
+    return problem
+
+
+def _lifted_problem(x, p, objective, consistent, rows, ipopt_items, *, U, N, Hn, n_escape) -> _Problem:
+    """The lifted NLP of variables ``x``, parameters ``p``, the objective and the rows, with its solver and functions."""
+    g = ca.vertcat(*rows.g)
     opts = {"ipopt": dict(ipopt_items), "print_time": False, "error_on_fail": False}
     solver = ca.nlpsol("horizon_nlp", "ipopt", {"x": x, "p": p, "f": -objective, "g": g}, opts)
-    problem = _Problem(
+    return _Problem(
         solver=solver,
         objective=ca.Function("horizon_objective", [x, p], [objective], ["x", "p"], ["objective"]),
         constraints=ca.Function("horizon_constraints", [x, p], [g], ["x", "p"], ["g"]),
@@ -200,14 +178,11 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         n_uavs=U,
         horizon=Hn,
         n_teams=N,
-        lbg=np.array(lbg, dtype=float),
-        ubg=np.array(ubg, dtype=float),
+        lbg=np.array(rows.lbg, dtype=float),
+        ubg=np.array(rows.ubg, dtype=float),
         build_time=0.0,
         n_escape=n_escape,
     )
-    object.__setattr__(problem, "build_time", time.perf_counter() - t0)
-    log.info("built horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s", U, Hn, problem.n_x, problem.n_g, problem.build_time)
-    return problem
 
 
 def _team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho) -> list:
@@ -252,6 +227,27 @@ def _within(x, g, lbg, ubg, tol: float = 1e-5) -> bool:
 
 def _all_pairs(n: int) -> tuple[tuple[int, int], ...]:
     return tuple((a, b) for a in range(n) for b in range(a + 1, n))
+
+
+def _constrained(U: int, keep_uavs, sep_pairs, escape_pairs) -> tuple:
+    """The constrained UAVs, separated pairs and escape pairs of an NLP, defaults filled in (all; the separated pairs)."""
+    keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
+    sep_pairs = _all_pairs(U) if sep_pairs is None else tuple(sep_pairs)
+    escape_pairs = sep_pairs if escape_pairs is None else tuple(escape_pairs)
+    return keep_uavs, sep_pairs, escape_pairs
+
+
+def _team_rows(sizes) -> tuple[list, np.ndarray]:
+    """Each team's UAV indices, and each UAV's team, of teams of ``sizes`` UAVs."""
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    rows = [list(range(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:])]
+    return rows, np.repeat(np.arange(len(sizes)), sizes)
+
+
+def _inflation(step, blocks) -> list:
+    """Per node, km: the margin its geometry rows add (:func:`~planner.steering.nlp_geometry.geometry_rows`), half the longer of its two blocks' flown length."""
+    ext = list(blocks) + [blocks[-1]]
+    return [step * max(ext[k], ext[k + 1]) / 2 for k in range(len(blocks))]
 
 
 def default_blocks(horizon: int) -> tuple[int, ...]:

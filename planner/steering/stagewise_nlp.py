@@ -69,13 +69,13 @@ import casadi as ca
 import numpy as np
 
 from models.fim import hybrid_fim_sx
-from models.noise import NOISE_SIZE
 from models.objective import range_force_sx, soft_factors_sx
 
 from .._kernel import BufferedFunction
-from .horizon_nlp import DEFAULT_IPOPT, KM, _all_pairs
+from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflation, _team_rows
 from .jit import compiled_nlp
-from .nlp_geometry import escape_rows, geometry_rows, geometry_symbols
+from .nlp_geometry import geometry_rows
+from .nlp_parameters import Rows, parameter_symbols
 
 log = logging.getLogger(__name__)
 
@@ -384,7 +384,8 @@ def build_stagewise(
     Notes
     -----
     The parameter vector is that of :meth:`RecedingHorizonPlanner._parameters` followed by
-    :meth:`~planner.steering.nlp_geometry.Geometry.parameters`.
+    :meth:`~planner.steering.nlp_geometry.Geometry.parameters` (the layout of
+    :func:`~planner.steering.nlp_parameters.parameter_symbols`, the lifted form's too).
     """
     t0 = time.perf_counter()
     if nofly_smoothing not in ("softmax", "lse"):
@@ -392,142 +393,30 @@ def build_stagewise(
     sizes = [len(s) for s in team_sensors]
     U, N, H = sum(sizes), len(sizes), len(blocks)
     NS = 3 * U + 3 * N
-    keep_uavs = tuple(range(U)) if keep_uavs is None else tuple(keep_uavs)
-    sep_pairs = _all_pairs(U) if sep_pairs is None else tuple(sep_pairs)
-    escape_pairs = sep_pairs if escape_pairs is None else tuple(escape_pairs)
-    p0 = ca.SX.sym("uav_positions_km", U, 2)
-    psi0 = ca.SX.sym("uav_headings", U)
-    S_m = ca.SX.sym("emitter_estimates", N, 2)
-    S = S_m / KM
-    priors = ca.SX.sym("fim_priors", 2, 2 * N)
-    scales = ca.SX.sym("fim_scales", N)
-    weights = ca.SX.sym("shaping_weights", N)
-    tail = ca.SX.sym("terminal_steps")
-    noise = ca.SX.sym("noise", NOISE_SIZE)
-    betas = ca.SX.sym("betas", N)
-    centers = ca.SX.sym("threat_centers_km", n_threats, 2)
-    kappas = ca.SX.sym("threat_kappas_km", n_threats)
-    rho = ca.SX.sym("clearance_km")
-    radii = ca.SX.sym("keep_out_radii_km", U)  # per UAV: its team's keep-out radius, with the margin the plan keeps
-    min_sep = ca.SX.sym("min_separation_km")
-    step = ca.SX.sym("step_length_km")
-    max_turn = ca.SX.sym("max_turn")  # enters the bounds only; kept so the vector matches _build's
+    keep_uavs, sep_pairs, escape_pairs = _constrained(U, keep_uavs, sep_pairs, escape_pairs)
     counts = {"n_circles": n_circles, "n_nofly": n_nofly, "nofly_edges": nofly_edges, "n_area": n_area, "area_edges": area_edges}
-    extra = geometry_symbols(**counts)
-    escape_radii = ca.SX.sym("escape_radii_km", U)  # per UAV, the keep-out radius its escape circle clears
-    sides = ca.SX.sym("escape_sides", U)
-    params = [p0, psi0, S_m, priors, scales, weights, tail, noise, betas, centers, kappas, rho, radii, min_sep, step, max_turn, *extra, escape_radii, sides]
-    p = ca.vertcat(*[ca.vec(q) for q in params])
-
-    bounds_ = np.concatenate([[0], np.cumsum(sizes)])
-    rows = [list(range(int(a), int(b))) for a, b in zip(bounds_[:-1], bounds_[1:])]
-    team_of = np.repeat(np.arange(N), sizes)
-    span = int(sum(blocks))
-    ext = list(blocks) + [blocks[-1]]
-    inflation = [step * max(ext[j], ext[j + 1]) / 2 for j in range(H)]  # node j+1 (0-based j)
+    sym = parameter_symbols(U, N, n_threats, counts)
+    p = sym.vector()
+    S = sym.S_m / KM
+    rows, team_of = _team_rows(sizes)
+    inflation = _inflation(sym.step, blocks)  # node j+1 (0-based j)
 
     u = [ca.SX.sym(f"turn_{k}", U) for k in range(H)]
     s = [ca.SX.sym(f"state_{j + 1}", NS) for j in range(H)]
+    dynamics = _Dynamics(sym, team_sensors, blocks, rows, U)
+    state0 = dynamics.state0()
 
-    def split(state):
-        return state[:U], state[U : 2 * U], state[2 * U : 3 * U], state[3 * U :]
-
-    def fim_entries(X, Y, i):
-        P_m = KM * ca.horzcat(X, Y)[rows[i], :]
-        F = hybrid_fim_sx(P_m, S_m[i, :].T, noise, team_sensors[i])
-        return ca.vertcat(F[0, 0], F[0, 1], F[1, 1]) / scales[i]
-
-    def dynamics(k, prev, uk):
-        X, Y, PSI, INFO = prev
-        m = int(blocks[k])
-        rate = uk / m
-        Xn = X + step * sum(ca.cos(PSI + q * rate) for q in range(1, m + 1))
-        Yn = Y + step * sum(ca.sin(PSI + q * rate) for q in range(1, m + 1))
-        if k == 0:
-            INFOn = INFO
-        else:
-            INFOn = INFO + int(blocks[k - 1]) * ca.vertcat(*[fim_entries(X, Y, i) for i in range(N)])
-        return ca.vertcat(Xn, Yn, PSI + uk, INFOn)
-
-    prior_entries = ca.vertcat(*[ca.vertcat(priors[0, 2 * i], priors[0, 2 * i + 1], priors[1, 2 * i + 1]) / scales[i] for i in range(N)])
-    state0 = (p0[:, 0], p0[:, 1], psi0, prior_entries)
-
-    def path(j, state):
-        """Path constraints at node j + 1 (0-based j): list of (expr, lo, hi)."""
-        X, Y, _, _ = split(state)
-        out = []
-        if keep_uavs:
-            out.append((ca.vertcat(*[((X[a] - S[int(team_of[a]), 0]) ** 2 + (Y[a] - S[int(team_of[a]), 1]) ** 2) / radii[a] ** 2 for a in keep_uavs]), 1.0, np.inf))
-        if sep_pairs:
-            out.append((ca.vertcat(*[((X[a] - X[b]) ** 2 + (Y[a] - Y[b]) ** 2) / min_sep**2 for a, b in sep_pairs]), 1.0, np.inf))
-        out.extend(geometry_rows(X, Y, inflation[j], extra, counts, nofly_smoothing))
-        if j == 0:  # node 1 keeps its escape circles: the executed step is certifiable
-            out.extend(escape_rows(X, Y, split(state)[2], sides, p0[:, 0], p0[:, 1], step, max_turn, pairs=escape_pairs, min_sep=min_sep,
-                                   keep=keep_uavs, keep_centres=[S[int(team_of[a]), :].T for a in range(U)],
-                                   keep_radii=[escape_radii[a] for a in range(U)], symbols=extra, counts=counts))
-        return out
-
-    g, lbg, ubg, equality, row_scale = [], [], [], [], []
-    dyn_rows, path_rows = [], []
-
-    def add(expr, lo, hi, eq):
-        start = sum(int(q.numel()) for q in g)
-        if not eq and inequality_scale != 1.0:
-            # Shift to a zero bound and scale: a solver's initial bound multipliers of 1 are
-            # then small multipliers of the original rows (see the Notes).
-            ref = lo if np.isfinite(lo) else hi
-            expr = (expr - ref) / inequality_scale
-            lo, hi = lo - ref, hi - ref
-        g.append(expr)
-        n = int(expr.numel())
-        row_scale.extend([1.0 if eq else inequality_scale] * n)
-        lbg.extend([lo] * n)
-        ubg.extend([hi] * n)
-        equality.extend([eq] * n)
-        return np.arange(start, start + n)
-
-    objective = ca.SX(0)
-    finals = []
-    for k in range(H):
-        prev = state0 if k == 0 else split(s[k - 1])
-        dyn_rows.append(add(s[k] - dynamics(k, prev, control_scale * u[k]), 0.0, 0.0, True))
-        if k >= 1:
-            idx = [add(e, lo, hi, False) for e, lo, hi in path(k - 1, s[k - 1])]
-            path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
-    idx = [add(e, lo, hi, False) for e, lo, hi in path(H - 1, s[H - 1])]
-    path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
-
-    for j in range(H):
-        X, Y, _, INFO = split(s[j])
-        Pk = ca.horzcat(X, Y)
-        m = int(blocks[j])
-        for i in range(N):
-            others = [r for r in range(U) if r not in rows[i]]
-            other = Pk[others, :] if others else ca.SX(0, 2)
-            P_i = Pk[rows[i], :]
-            shaping = -range_force_sx(P_i, S[i, :].T, betas[i]) + soft_factors_sx(P_i, centers, kappas, other, rho)
-            objective += weights[i] * m * shaping / span
-        if j == H - 1:
-            for i in range(N):
-                final = INFO[3 * i : 3 * i + 3] + (m + tail) * fim_entries(X, Y, i)
-                finals.append(final)
-                objective += ca.log(final[0] * final[2] - final[1] ** 2)
+    rows_of = _PathRows(sym, dynamics, S, team_of, keep_uavs, sep_pairs, escape_pairs, inflation, counts, nofly_smoothing)
+    collected, dyn_rows, path_rows = rows_of.collect(state0, u, s, inequality_scale, control_scale)
+    objective, finals = _stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N)
 
     x = ca.vertcat(*[ca.vertcat(u[k], s[k]) for k in range(H)])
-    g = ca.vertcat(*g)
+    g = ca.vertcat(*collected.g)
     nlp = {"x": x, "p": p, "f": -objective, "g": g}
     per = U + NS
     control_index = np.array([[k * per + a for a in range(U)] for k in range(H)])
     state_index = np.array([[k * per + U + a for a in range(NS)] for k in range(H)])
-
-    # Rollout: the states that given controls lead to (same dynamics, evaluated forward).
-    ctrl = ca.SX.sym("controls", U, H)
-    xs, prev = [], state0
-    for k in range(H):
-        nxt = dynamics(k, prev, ctrl[:, k])
-        xs += [ctrl[:, k] / control_scale, nxt]
-        prev = split(nxt)
-    rollout = ca.Function("horizon_stagewise_rollout", [ctrl, p], [ca.vertcat(*xs)], ["controls", "p"], ["x"])
+    rollout = _rollout(dynamics, state0, p, U, H, control_scale)
 
     structure = {"team_sensors": team_sensors, "blocks": tuple(blocks), "n_threats": n_threats, "keep_uavs": keep_uavs,
                  "sep_pairs": sep_pairs, "escape_pairs": escape_pairs, "n_circles": n_circles, "n_nofly": n_nofly,
@@ -540,10 +429,10 @@ def build_stagewise(
         evaluate=ca.Function("horizon_stagewise_evaluate", [x, p], [objective, g], ["x", "p"], ["objective", "g"]),
         rollout=rollout,
         terminal_information=ca.Function("horizon_stagewise_terminal_information", [x, p], [ca.vertcat(*finals)], ["x", "p"], ["information"]),
-        lbg=np.array(lbg, dtype=float),
-        ubg=np.array(ubg, dtype=float),
-        row_scale=np.array(row_scale),
-        equality=equality,
+        lbg=np.array(collected.lbg, dtype=float),
+        ubg=np.array(collected.ubg, dtype=float),
+        row_scale=np.array(collected.row_scale),
+        equality=collected.equality,
         n_uavs=U,
         n_teams=N,
         horizon=H,
@@ -561,6 +450,117 @@ def build_stagewise(
              U, H, problem.n_x, problem.n_g, problem.build_time)
     return problem
 
+
+class _Dynamics:
+    """The stage-wise NLP's dynamics: a node's state (positions, headings, information gathered) from the last.
+
+    A state is ``(X, Y, PSI, INFO)``: east and north positions (km) and headings of every UAV,
+    then each team's normalised information entries ``(a, b, c)`` gathered before the node.
+    """
+
+    def __init__(self, sym, team_sensors, blocks, rows, U: int):
+        self.sym, self.team_sensors, self.blocks, self.rows, self.U = sym, team_sensors, blocks, rows, U
+        self.N = len(team_sensors)
+
+    def split(self, state):
+        U = self.U
+        return state[:U], state[U : 2 * U], state[2 * U : 3 * U], state[3 * U :]
+
+    def fim_entries(self, X, Y, i):
+        """Team ``i``'s normalised FIM entries at positions ``X, Y`` (km)."""
+        sym = self.sym
+        P_m = KM * ca.horzcat(X, Y)[self.rows[i], :]
+        F = hybrid_fim_sx(P_m, sym.S_m[i, :].T, sym.noise, self.team_sensors[i])
+        return ca.vertcat(F[0, 0], F[0, 1], F[1, 1]) / sym.scales[i]
+
+    def state0(self) -> tuple:
+        """The current state, of the parameters: positions, headings and the prior's normalised entries."""
+        sym = self.sym
+        priors, scales = sym.priors, sym.scales
+        prior_entries = ca.vertcat(*[ca.vertcat(priors[0, 2 * i], priors[0, 2 * i + 1], priors[1, 2 * i + 1]) / scales[i] for i in range(self.N)])
+        return (sym.p0[:, 0], sym.p0[:, 1], sym.psi0, prior_entries)
+
+    def __call__(self, k, prev, uk):
+        """The state after node ``k`` (0-based) of ``prev`` and the node's turn ``uk``: an exact arc of m chords."""
+        X, Y, PSI, INFO = prev
+        step = self.sym.step
+        m = int(self.blocks[k])
+        rate = uk / m
+        Xn = X + step * sum(ca.cos(PSI + q * rate) for q in range(1, m + 1))
+        Yn = Y + step * sum(ca.sin(PSI + q * rate) for q in range(1, m + 1))
+        if k == 0:
+            INFOn = INFO
+        else:
+            INFOn = INFO + int(self.blocks[k - 1]) * ca.vertcat(*[self.fim_entries(X, Y, i) for i in range(self.N)])
+        return ca.vertcat(Xn, Yn, PSI + uk, INFOn)
+
+
+class _PathRows:
+    """The stage-wise NLP's constraint rows: each node's dynamics, then the path constraints of the node it reaches."""
+
+    def __init__(self, sym, dynamics, S, team_of, keep_uavs, sep_pairs, escape_pairs, inflation, counts, nofly_smoothing):
+        self.sym, self.dynamics, self.S, self.team_of = sym, dynamics, S, team_of
+        self.keep_uavs, self.sep_pairs, self.escape_pairs = keep_uavs, sep_pairs, escape_pairs
+        self.inflation, self.counts, self.nofly_smoothing = inflation, counts, nofly_smoothing
+
+    def path(self, j, state) -> list:
+        """Path constraints at node j + 1 (0-based j): list of (expr, lo, hi)."""
+        sym, S = self.sym, self.S
+        X, Y, PSI, _ = self.dynamics.split(state)
+        out = [(block, 1.0, np.inf) for block in _clearances(X, Y, S, sym.radii, self.team_of, self.keep_uavs, self.sep_pairs, sym.min_sep)]
+        out.extend(geometry_rows(X, Y, self.inflation[j], sym.geometry, self.counts, self.nofly_smoothing))
+        if j == 0:  # node 1 keeps its escape circles: the executed step is certifiable
+            out.extend(sym.escape_rows(X, Y, PSI, S, self.team_of, self.keep_uavs, self.escape_pairs, self.counts))
+        return out
+
+    def collect(self, state0, u, s, inequality_scale: float, control_scale: float) -> tuple:
+        """``(rows, dyn_rows, path_rows)``: the rows of controls ``u`` and node states ``s``, and each node's row indices."""
+        collected = Rows(inequality_scale)
+        dyn_rows, path_rows = [], []
+        H = len(s)
+        for k in range(H):
+            prev = state0 if k == 0 else self.dynamics.split(s[k - 1])
+            dyn_rows.append(collected.add(s[k] - self.dynamics(k, prev, control_scale * u[k]), 0.0, 0.0, True))
+            if k >= 1:
+                idx = [collected.add(e, lo, hi, False) for e, lo, hi in self.path(k - 1, s[k - 1])]
+                path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
+        idx = [collected.add(e, lo, hi, False) for e, lo, hi in self.path(H - 1, s[H - 1])]
+        path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
+        return collected, dyn_rows, path_rows
+
+
+def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int) -> tuple:
+    """The objective (to maximise) of node states ``s``, and each team's final information entries."""
+    span, H = int(sum(blocks)), len(blocks)
+    objective = ca.SX(0)
+    finals = []
+    for j in range(H):
+        X, Y, _, INFO = dynamics.split(s[j])
+        Pk = ca.horzcat(X, Y)
+        m = int(blocks[j])
+        for i in range(N):
+            others = [r for r in range(U) if r not in rows[i]]
+            other = Pk[others, :] if others else ca.SX(0, 2)
+            P_i = Pk[rows[i], :]
+            shaping = -range_force_sx(P_i, S[i, :].T, sym.betas[i]) + soft_factors_sx(P_i, sym.centers, sym.kappas, other, sym.rho)
+            objective += sym.weights[i] * m * shaping / span
+        if j == H - 1:
+            for i in range(N):
+                final = INFO[3 * i : 3 * i + 3] + (m + sym.tail) * dynamics.fim_entries(X, Y, i)
+                finals.append(final)
+                objective += ca.log(final[0] * final[2] - final[1] ** 2)
+    return objective, finals
+
+
+def _rollout(dynamics, state0, p, U: int, H: int, control_scale: float) -> ca.Function:
+    """Rollout: the states that given controls lead to (same dynamics, evaluated forward)."""
+    ctrl = ca.SX.sym("controls", U, H)
+    xs, prev = [], state0
+    for k in range(H):
+        nxt = dynamics(k, prev, ctrl[:, k])
+        xs += [ctrl[:, k] / control_scale, nxt]
+        prev = dynamics.split(nxt)
+    return ca.Function("horizon_stagewise_rollout", [ctrl, p], [ca.vertcat(*xs)], ["controls", "p"], ["x"])
 
 
 def _read_only(*arrays) -> tuple[np.ndarray, ...]:

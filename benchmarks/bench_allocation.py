@@ -188,19 +188,14 @@ def section_beyond(args) -> dict:
 
 
 def allocate_before(uav_positions, emitter, noise, combinations=None, *, fim_prior=None):
-    """``allocate`` as it was before issue 14 (commit 4a06329), verbatim: the K = 3 baseline."""
-    from models._checks import as_point, as_points, as_sensors, check_ranges
+    """``allocate`` as it was before issue 14 (commit 4a06329): the K = 3 baseline (its input checks, the same then, now shared)."""
+    from models._checks import as_sensors
     from models.noise import NoiseModel
-    from planner.allocation import allocation_dets, permissible_combinations
+    from planner.allocation import allocation_dets, permissible_combinations, _team_points
 
     if not isinstance(noise, NoiseModel):
         raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
-    P = as_points("uav_positions", uav_positions)
-    s = as_point("emitter", emitter)
-    check_ranges(P, s)
-    K = P.shape[0]
-    if K < 2:
-        raise ValueError(f"uav_positions must hold at least 2 UAVs to localize an emitter, got {K}")
+    P, s, K = _team_points(uav_positions, emitter)
     if combinations is None:
         combos = permissible_combinations(K)
     elif isinstance(combinations, (str, bytes)) or not hasattr(combinations, "__iter__"):

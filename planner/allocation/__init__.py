@@ -131,6 +131,18 @@ def _as_allowed(allowed, n_uavs: int) -> np.ndarray | None:
 # the public call
 
 
+
+def _team_points(uav_positions, emitter) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(P (K, 2), s (2,), K)`` of one team's positions and its emitter, checked (at least 2 UAVs, ranges); raises naming the argument."""
+    P = as_points("uav_positions", uav_positions)
+    s = as_point("emitter", emitter)
+    check_ranges(P, s)
+    K = P.shape[0]
+    if K < 2:
+        raise ValueError(f"uav_positions must hold at least 2 UAVs to localize an emitter, got {K}")
+    return P, s, K
+
+
 def allocate(
     uav_positions,
     emitter,
@@ -227,12 +239,7 @@ def allocate(
     if not isinstance(noise, NoiseModel):
         raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
     method = _check_method(method)
-    P = as_points("uav_positions", uav_positions)
-    s = as_point("emitter", emitter)
-    check_ranges(P, s)
-    K = P.shape[0]
-    if K < 2:
-        raise ValueError(f"uav_positions must hold at least 2 UAVs to localize an emitter, got {K}")
+    P, s, K = _team_points(uav_positions, emitter)
     mask = _as_allowed(allowed, K)
     prior = as_fim("fim_prior", fim_prior)
     if combinations is not None:

@@ -12,7 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from models._checks import MIN_UAVS, SENSOR_KINDS, as_point, as_points, as_sensors, check_ranges
+from models._checks import MIN_UAVS, SENSOR_KINDS
+from models._inputs import team_inputs
 from models.noise import GAMMA, SCAN_RATE, SIGMA_AOA, SIGMA_SC, SIGMA_TDOA, NoiseModel
 
 from .rules import _no_combination
@@ -120,13 +121,8 @@ def closed_form_fim(uav_positions, sensors, emitter, noise: NoiseModel) -> np.nd
 
     Equal to :func:`models.hybrid_fim` (tested); no symbolic work.
     """
-    if not isinstance(noise, NoiseModel):
-        raise TypeError(f"noise must be a NoiseModel, got {type(noise).__name__}")
-    P = as_points("uav_positions", uav_positions)
-    s = as_point("emitter", emitter)
-    kinds = as_sensors(sensors, P.shape[0])
-    check_ranges(P, s)
-    F = _Information(P, s, noise.as_vector()).fim(np.array([SENSOR_KINDS.index(k) for k in kinds]), np.zeros((2, 2)))
+    P, s, kinds, noise_vector = team_inputs(uav_positions, sensors, emitter, noise)
+    F = _Information(P, s, noise_vector).fim(np.array([SENSOR_KINDS.index(k) for k in kinds]), np.zeros((2, 2)))
     return np.array([[F[0], F[1]], [F[1], F[2]]])
 
 

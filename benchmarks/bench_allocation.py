@@ -267,7 +267,7 @@ def section_speed(args) -> dict:
 
 
 def grid_team(K: int, columns: int = 4):
-    from planner import Scenario, Team, load_scenario
+    from planner import load_scenario
 
     base = load_scenario(HERE.parent / "examples" / "scenarios" / "dynamic12.toml")
     rows_n = -(-K // columns)

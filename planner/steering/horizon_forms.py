@@ -3,7 +3,7 @@
 * :class:`LiftedForm` (``solver="ipopt"``): the multiple-shooting NLP with the information
   lifted into variables (:mod:`planner.steering.horizon_nlp`), solved by IPOPT with shifted
   primal and dual warm starts. On this NLP IPOPT is faster than on the stage-wise form (whose
-  KKT system is larger; measured by ``benchmarks/bench_horizon_stagewise.py``).
+  KKT system is larger; measured on replayed warm starts while choosing the forms).
 * :class:`StagewiseForm` (``solver="fatrop"``): the stage-wise NLP
   (:mod:`planner.steering.stagewise_nlp`) whose structure fatrop detects and solves by a
   Riccati recursion. fatrop takes a primal warm start only (CasADi's interface ignores

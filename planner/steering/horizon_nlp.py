@@ -56,6 +56,12 @@ DEFAULT_IPOPT = {
     "constr_viol_tol": 1e-6,
     # A plan is due every T = 1 s: a solve that runs long falls back to the myopic step.
     "max_wall_time": 0.5,
+    # AMD ordering in MUMPS: the same iterations in less time. Fig. 1a, seed 0, warm calls of
+    # steps 1-150 / 1301-1450, load 2.5-3.8: median 11.9 -> 10.4 ms (p90 36 -> 15 ms) on the
+    # approach, 77 -> 72 ms (p90 126 -> 93 ms) on the circles. The adaptive barrier update
+    # ("mu_strategy": "adaptive") halved the iterations on the circles, but its points pass
+    # the turn limit by up to 1e-8 rad (IPOPT's bound relaxation), which plans must not.
+    "mumps_pivot_order": 0,
 }
 
 

@@ -81,13 +81,13 @@ log = logging.getLogger(__name__)
 
 SOLVERS = ("fatrop", "ipopt")
 
-# IPOPT's options where it solves the stage-wise form: today's plus the two the horizon
-# measurements found better (AMD ordering in MUMPS; adaptive barrier update).
-STAGEWISE_IPOPT = {**DEFAULT_IPOPT, "mumps_pivot_order": 0, "mu_strategy": "adaptive"}
+# IPOPT's options where it solves the stage-wise form (tests and experiments only): those of the
+# lifted form plus the adaptive barrier update.
+STAGEWISE_IPOPT = {**DEFAULT_IPOPT, "mu_strategy": "adaptive"}
 
 # fatrop on the stage-wise NLP (its own defaults: tol 1e-8, constr_viol_tol 1e-4, mu_init 0.1,
-# bound_push 1e-2, lam_max 1e3). Measured on warm starts along fig1a / fig1e runs
-# (benchmarks/bench_horizon_stagewise.py): a small initial barrier keeps a warm start where it
+# bound_push 1e-2, lam_max 1e3). Measured while tuning, on replayed warm starts along fig1a /
+# fig1e runs (benchmarks/bench_horizon.py reports the iterations of these settings): a small initial barrier keeps a warm start where it
 # is (mu_init 1e-2 -> 1e-5: 12 -> 4 iterations on the approach, 36 -> 12 on the circles);
 # zero initial equality multipliers (lam_max ~ 0: fatrop's least-squares estimate is reset)
 # beat the least-squares estimate on the circles (-30 % iterations, +0..1 on the approach);

@@ -71,19 +71,24 @@ class _TaylorSummary:
     @staticmethod
     def _powers(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = TAYLOR_ORDER + 2
-        return np.power(delta[0], np.arange(n)), np.power(delta[1], np.arange(n))
+        # A trial point absurdly far from the expansion point (scenarios at the loader's
+        # limits) overflows to inf / NaN: the callers check finiteness and reject it.
+        with np.errstate(over="ignore", invalid="ignore"):
+            return np.power(delta[0], np.arange(n)), np.power(delta[1], np.arange(n))
 
     def normal(self, s: np.ndarray) -> _Normal:
         """Cost and normal equations of the summarised records at ``s``."""
         d = s - self.point
         X, Y = self._powers(d)
         cost_m, gx_m, gy_m, _, _ = self._matrices()
-        grad = np.array([X @ gx_m @ Y, X @ gy_m @ Y])
-        return _Normal(float(X @ cost_m @ Y), -0.5 * grad, _fim_from(self.fim + self.dfim @ d))
+        with np.errstate(over="ignore", invalid="ignore"):  # see _powers
+            grad = np.array([X @ gx_m @ Y, X @ gy_m @ Y])
+            return _Normal(float(X @ cost_m @ Y), -0.5 * grad, _fim_from(self.fim + self.dfim @ d))
 
     def gradient_error(self, s: np.ndarray) -> np.ndarray:
         """Leading term of ``grad(exact cost) - grad(summary)`` at ``s``: the next Taylor order."""
         X, Y = self._powers(s - self.point)
         _, _, _, ex, ey = self._matrices()
-        return np.array([X @ ex @ Y, X @ ey @ Y])
+        with np.errstate(over="ignore", invalid="ignore"):  # see _powers
+            return np.array([X @ ex @ Y, X @ ey @ Y])
 

@@ -670,7 +670,7 @@ def test_montecarlo_workers_end_when_their_parent_is_killed(tmp_path, mode):
 
 
 def test_run_horizon_with_the_solver_options(tmp_path):
-    """--solver, --circle-horizon reach the planner; the result says which solver planned."""
+    """--solver, --circle-horizon, --terminal reach the planner; the result says which solver and terminal planned."""
     proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "4", "--horizon", "6",
                    "--solver", "ipopt", "--circle-horizon", "3", "--out", str(tmp_path / "ip"), "-q")
     assert proc.returncode == 0, proc.stderr
@@ -678,6 +678,11 @@ def test_run_horizon_with_the_solver_options(tmp_path):
 
     result = SimulationResult.load(tmp_path / "ip")
     assert result.metadata["solver"] == "ipopt" and result.metadata["horizon"] == 6 and result.metadata["jit"] is False
+    assert result.metadata["terminal"] == "fixed"
+    proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
+                   "--terminal", "time_left", "--out", str(tmp_path / "tl"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert SimulationResult.load(tmp_path / "tl").metadata["terminal"] == "time_left"
     bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "4", "--horizon", "6",
                   "--circle-horizon", "8", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "--circle-horizon (8) must not exceed --horizon (6)" in bad.stderr

@@ -96,7 +96,7 @@ def cmd_montecarlo(args) -> int:
         out_dir=out,
         horizon=args.horizon,
         gradient=args.gradient,
-        horizon_options=dict(solver=args.solver, jit=args.jit, circle_horizon=args.circle_horizon) if args.mode == "horizon" else None,
+        horizon_options=dict(solver=args.solver, jit=args.jit, circle_horizon=args.circle_horizon, terminal=args.terminal) if args.mode == "horizon" else None,
         target_area=args.target_area,
         keep_runs=False,
     )

@@ -276,14 +276,14 @@ def _report_result(result, label: str) -> list[str]:
 
 
 def _horizon_planner(scenario, args):
-    """The horizon planner the command line asks for (``--horizon``, ``--solver``, ``--jit``, ``--circle-horizon``)."""
+    """The horizon planner the command line asks for (``--horizon``, ``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``)."""
     from ..steering import RecedingHorizonPlanner
 
     circle = getattr(args, "circle_horizon", None)
     if circle is not None and circle > args.horizon:
         raise UsageError(f"--circle-horizon ({circle}) must not exceed --horizon ({args.horizon})")
     return RecedingHorizonPlanner(scenario, horizon=args.horizon, gradient=args.gradient, solver=getattr(args, "solver", "fatrop"),
-                                  jit=bool(getattr(args, "jit", False)), circle_horizon=circle)
+                                  jit=bool(getattr(args, "jit", False)), circle_horizon=circle, terminal=getattr(args, "terminal", "fixed"))
 
 
 def _simulate(scenario, args, mode: str, description: str):

@@ -185,6 +185,9 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
                              "the first compilation takes minutes)")
     parser.add_argument("--circle-horizon", type=_positive_int, default=None, metavar="N",
                         help="plan N nodes instead of H while every UAV circles near its keep-out circle (default: always H)")
+    parser.add_argument("--terminal", choices=("fixed", "time_left"), default="fixed",
+                        help="what the horizon's final node counts for the rest of the mission: three spans of measurements, "
+                             "or the steps the run has left after the span (default: fixed)")
     parser.add_argument(
         "--gradient",
         choices=("exact", "finite-difference"),

@@ -146,6 +146,7 @@ def simulate(
         "horizon": getattr(loop.planner, "horizon", horizon) if mode == "horizon" else None,
         "solver": getattr(loop.planner, "solver", None) if mode == "horizon" else None,
         "jit": bool(getattr(loop.planner, "jit_used", False)) if mode == "horizon" else None,
+        "terminal": getattr(loop.planner, "terminal", None) if mode == "horizon" else None,
         "information": scenario.information,
         "loss": loss,
         "events": [event_to_dict(e) for e in scenario.events],

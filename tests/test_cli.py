@@ -522,10 +522,12 @@ def test_compare(tmp_path):
     assert header.split()[-2:] == ["myopic", "horizon"]
     assert "final RMSE" in proc.stdout and "time to A_1sigma" in proc.stdout and "fallback steps" in proc.stdout
     # One planning call plans both teams: its times come once, not under each team (issue 13, defect 16),
-    # with the first call (its set-up) apart from the later ones and from IPOPT's own, limited, time.
+    # with the first call (its set-up) apart from the later ones and from the solver's own time,
+    # labelled with the solver the run used (fatrop by default: no time limit, an iteration limit).
     teams, run = proc.stdout.split("all teams (one planning call a step)")
     assert "planning" not in teams and run.count("median planning time") == 1
-    assert "first planning call" in run and "later steps" in run and "max IPOPT time [ms] (IPOPT's limit: 500)" in run
+    assert "first planning call" in run and "later steps" in run and "max fatrop time [ms] (no time limit; max_iter 50)" in run
+    assert "IPOPT" not in run
     assert_real_png(tmp_path / "comparison.png", min_size=(600, 300))
     myopic, horizon = SimulationResult.load(tmp_path / "myopic"), SimulationResult.load(tmp_path / "horizon")
     assert myopic.metadata["mode"] == "myopic" and horizon.metadata["mode"] == "horizon"

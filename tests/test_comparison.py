@@ -81,3 +81,19 @@ def test_plot_comparison_marks_the_targets_and_writes_the_gains(run):
     # crossing markers: one per run, level and team
     markers = [line for line in area.get_lines() if line.get_marker() not in (None, "None", "")]
     assert len(markers) == 2 * 2 * 2
+
+
+def test_solver_time_label_names_the_solver_used(run):
+    # The horizon solver's time is labelled with the solver of the run and its own limit:
+    # fatrop (the default) has no wall-time limit, only max_iter; IPOPT stops at max_wall_time.
+    from planner.studies.comparison import FATROP_MAX_ITER, IPOPT_LIMIT_MS, compare_results, format_table, planning_times, solver_time_label
+
+    assert solver_time_label("fatrop") == f"max fatrop time [ms] (no time limit; max_iter {FATROP_MAX_ITER:g})"
+    assert solver_time_label("ipopt") == f"max IPOPT time [ms] (IPOPT's limit: {IPOPT_LIMIT_MS:g})"
+    for solver in ("fatrop", "ipopt"):
+        horizon = replace(run, metadata={**run.metadata, "mode": "horizon", "solver": solver})
+        results = {"myopic": run, "horizon": horizon}
+        times = planning_times(results)
+        assert times["myopic"].solver is None and times["horizon"].solver == solver
+        table = format_table(compare_results(results), planning=times)
+        assert solver_time_label(solver) in table and solver_time_label("ipopt" if solver == "fatrop" else "fatrop") not in table

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..results import result_summary
 from ..steering.horizon_nlp import DEFAULT_IPOPT
+from ..steering.stagewise_nlp import STAGEWISE_FATROP
 
 DEFAULT_TARGET_AREA = 1e-3
 """m^2: the ``A_1sigma`` target of comparisons and Monte Carlo campaigns (``--target-area``).
@@ -111,9 +112,12 @@ def format_gains(gains: list[TargetGain], team_names=None) -> str:
 class PlanningTimes:
     """How long one mode's planning took, per step, all teams together (ms).
 
-    One planning call plans every team, so these are figures of the run, not of a team. IPOPT's
-    ``max_wall_time`` (0.5 s by default, :data:`IPOPT_LIMIT_MS`) bounds only IPOPT's own time,
-    :attr:`max_solver_ms` (a solve that reaches it falls back to the myopic step); a planning
+    One planning call plans every team, so these are figures of the run, not of a team.
+    :attr:`solver` is the horizon NLP's solver (``result.metadata["solver"]``: ``"fatrop"``,
+    the default, or ``"ipopt"``; ``None`` in myopic mode). :attr:`max_solver_ms` is the longest
+    time inside it; IPOPT's ``max_wall_time`` (0.5 s by default, :data:`IPOPT_LIMIT_MS`) bounds
+    it (a solve that reaches it falls back to the myopic step), fatrop has no time limit, only
+    ``max_iter`` (:data:`FATROP_MAX_ITER` by default); a planning
     call also builds the NLP's parameters, evaluates the start and checks the plan, and the
     first call of a run builds the NLP itself (0.25-1.5 s), so :attr:`first_ms` can exceed the
     limit without any fallback. :attr:`max_after_first_ms` is the longest of the later calls.
@@ -125,10 +129,22 @@ class PlanningTimes:
     max_after_first_ms: float
     max_solver_ms: float
     fallback_steps: int
+    solver: str | None = None
 
 
 IPOPT_LIMIT_MS = 1e3 * DEFAULT_IPOPT["max_wall_time"]
-"""IPOPT's default wall-time limit of a horizon solve, ms: what bounds :attr:`PlanningTimes.max_solver_ms`."""
+"""IPOPT's default wall-time limit of a horizon solve, ms: what bounds :attr:`PlanningTimes.max_solver_ms` with ``solver="ipopt"``."""
+FATROP_MAX_ITER = STAGEWISE_FATROP["max_iter"]
+"""fatrop's default iteration limit of a horizon solve (fatrop has no wall-time limit)."""
+
+
+def solver_time_label(solver) -> str:
+    """The table's label of :attr:`PlanningTimes.max_solver_ms`, naming the solver that was used and its limit."""
+    if solver == "ipopt":
+        return f"max IPOPT time [ms] (IPOPT's limit: {IPOPT_LIMIT_MS:g})"
+    if solver == "fatrop":
+        return f"max fatrop time [ms] (no time limit; max_iter {FATROP_MAX_ITER:g})"
+    return f"max {solver} time [ms]" if solver else "max solver time [ms]"
 
 
 def planning_times(results: dict) -> dict[str, PlanningTimes]:
@@ -145,6 +161,7 @@ def planning_times(results: dict) -> dict[str, PlanningTimes]:
             max_after_first_ms=float(planning[1:].max()) if planning.size > 1 else math.nan,
             max_solver_ms=float(solver.max()) if (solver.size and horizon) else math.nan,
             fallback_steps=int(np.count_nonzero(result.fallback)),
+            solver=result.metadata.get("solver") if horizon else None,
         )
     return out
 
@@ -241,11 +258,13 @@ def format_table(
         ("min distance to other UAVs [m]", "min_distance_to_other_uavs_m", "{:.1f}"),
     )
     if planning is not None:
+        solvers = list(dict.fromkeys(planning[m].solver for m in modes if planning[m].solver))
+        solver_label = solver_time_label(solvers[0]) if len(solvers) == 1 else f"max solver time [ms] ({', '.join(solvers) or 'none'})"
         run_fields = (
             ("median planning time [ms]", "median_ms", "{:.3g}"),
             ("first planning call [ms] (with its set-up)", "first_ms", "{:.3g}"),
             ("max planning time, later steps [ms]", "max_after_first_ms", "{:.3g}"),
-            (f"max IPOPT time [ms] (IPOPT's limit: {IPOPT_LIMIT_MS:g})", "max_solver_ms", "{:.3g}"),
+            (solver_label, "max_solver_ms", "{:.3g}"),
             ("fallback steps", "fallback_steps", "{:d}"),
         )
         by_mode = {m: planning[m] for m in modes}

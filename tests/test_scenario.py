@@ -321,7 +321,8 @@ def examples() -> dict[str, Scenario]:
 
 
 def test_all_example_files_present(examples):
-    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic", "dynamic12", "zones_concave"}
+    assert set(examples) == {"fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic", "dynamic12", "zones_concave",
+                             "lookahead_bunched", "lookahead_pocket", "lookahead_threat"}
 
 
 @pytest.mark.parametrize(
@@ -350,7 +351,8 @@ def test_example_parameters(examples, stem, sensors1, sensors2, sigma_sc):
 def test_examples_share_one_geometry(examples):
     reference = examples["fig1a_sc_sc"]
     for name, s in examples.items():
-        if name in ("dynamic12", "zones_concave"):  # not the paper's geometry: one large team; restricted airspace
+        # not the paper's geometry: one large team; restricted airspace; the look-ahead scenarios
+        if name in ("dynamic12", "zones_concave") or name.startswith("lookahead_"):
             continue
         np.testing.assert_array_equal(s.uav_positions, reference.uav_positions)
         np.testing.assert_array_equal(s.initial_guesses, reference.initial_guesses)
@@ -367,6 +369,77 @@ def test_dynamic12_is_one_large_dynamic_team_far_out(examples):
     np.testing.assert_array_equal(team.emitter, paper.teams[0].emitter)
     np.testing.assert_array_equal(team.initial_guess, paper.teams[0].initial_guess)
     np.testing.assert_array_equal(s.threat_centers, paper.threat_centers)
+
+
+def test_lookahead_bunched_starts_bunched_far_out(examples):
+    """Each team's UAVs start 150 m apart (no closer than min_separation), 38-42 km out; team 1 in
+    a column on the line to its emitter, team 2 abreast across it; the paper's emitters, guesses, noise."""
+    s, paper = examples["lookahead_bunched"], examples["fig1a_sc_sc"]
+    assert s.min_separation == 100.0 and s.noise == paper.noise and s.threats == ()
+    np.testing.assert_array_equal(s.emitters, paper.emitters)
+    np.testing.assert_array_equal(s.initial_guesses, paper.initial_guesses)
+    for team, ref, along in zip(s.teams, paper.teams, (True, False)):
+        assert team.sensors == ("SC", "SC", "SC") and (team.beta, team.hard_radius) == (ref.beta, ref.hard_radius)
+        P = team.uav_positions
+        gaps = np.hypot(*(P[:, None] - P[None]).transpose(2, 0, 1))[np.triu_indices(3, 1)]
+        assert s.min_separation < gaps.min() and np.sort(gaps)[:2] == pytest.approx([150.0, 150.0], abs=0.1)
+        assert np.all((38e3 < np.hypot(*(P - team.emitter).T)) & (np.hypot(*(P - team.emitter).T) < 42e3))
+        # collinear: the line through the UAVs is along (team 1) or across (team 2) the line to the emitter
+        row = (P[-1] - P[0]) / np.hypot(*(P[-1] - P[0]))
+        to_emitter = (team.emitter - P.mean(axis=0)) / np.hypot(*(team.emitter - P.mean(axis=0)))
+        off = P[1] - P[0]
+        assert abs(row[0] * off[1] - row[1] * off[0]) < 1.0  # the middle UAV is within a metre of the row
+        assert abs(row @ to_emitter) == pytest.approx(1.0 if along else 0.0, abs=1e-3)
+
+
+def test_lookahead_pocket_zone_lies_across_the_direct_line(examples):
+    """The C-shaped zone is concave, its pocket opens towards the team, and the straight line from
+    every start to the emitter crosses the zone (the centroid's runs the pocket's full depth); the
+    starts and the hard circle are kilometres clear of it."""
+    from matplotlib.path import Path as MplPath
+
+    s = examples["lookahead_pocket"]
+    (team,) = s.teams
+    (zone,) = s.no_fly_zones
+    V = np.asarray(zone.vertices)
+    edges = np.roll(V, -1, axis=0) - V
+    nxt = np.roll(edges, -1, axis=0)
+    turns = np.sign(edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0])
+    assert len(set(turns.tolist())) == 2  # reflex corners: concave
+    inside = MplPath(V).contains_points
+    x0, y0, x1, y1 = *V.min(axis=0), *V.max(axis=0)
+    box = np.stack(np.meshgrid(np.linspace(x0, x1, 81)[1:-1], np.linspace(y0, y1, 101)[1:-1]), -1).reshape(-1, 2)
+    pocket = box[~inside(box)]  # the bounding box's part outside the zone: the pocket
+    assert pocket[:, 0].max() == pytest.approx(x1, abs=100) and team.uav_positions[:, 0].min() > x1 + 15e3  # open to the team's side
+    assert np.ptp(pocket[:, 0]) == pytest.approx(2.5e3, abs=100) and np.ptp(pocket[:, 1]) == pytest.approx(6e3, abs=150)
+    t = np.linspace(0.0, 1.0, 3001)[:, None]
+    for start in (*team.uav_positions, team.uav_positions.mean(axis=0)):
+        line = start + t * (team.emitter - start)
+        assert inside(line).any()  # crosses the zone
+    centroid = team.uav_positions.mean(axis=0)
+    line = centroid + t * (team.emitter - centroid)
+    in_pocket = (~inside(line)) & (line[:, 0] > x0) & (line[:, 0] < x1) & (line[:, 1] > y0) & (line[:, 1] < y1)
+    step = np.hypot(*(team.emitter - centroid)) / (len(t) - 1)
+    assert in_pocket.sum() * step == pytest.approx(2.5e3, abs=50)  # through the pocket's depth, to its back wall
+    assert x0 - (team.emitter[0] + team.hard_radius) > 4e3  # the hard circle is clear of the zone
+
+
+def test_lookahead_threat_hard_circle_on_the_direct_line(examples):
+    """The threat's hard circle covers the straight line from the column of starts to the emitter,
+    kilometres from the starts and from the team's hard circle; the UAVs start 150 m apart in a column."""
+    s = examples["lookahead_threat"]
+    (team,) = s.teams
+    (threat,) = s.threats
+    P, c, e = team.uav_positions, np.asarray(threat.center), np.asarray(team.emitter)
+    assert threat.hard_radius == 3e3 and team.sensors == ("AOA", "AOA", "AOA")
+    gaps = np.hypot(*(P[:, None] - P[None]).transpose(2, 0, 1))[np.triu_indices(3, 1)]
+    assert s.min_separation < gaps.min() and np.sort(gaps)[:2] == pytest.approx([150.0, 150.0])
+    for start in P:
+        d = e - start
+        foot = start + np.clip((c - start) @ d / (d @ d), 0, 1) * d
+        assert np.hypot(*(foot - c)) < threat.hard_radius / 2  # the line passes well inside the hard circle
+        assert np.hypot(*(start - c)) - threat.hard_radius > 7e3
+    assert np.hypot(*(c - e)) - threat.hard_radius - team.hard_radius > 5e3
 
 
 def test_example_geometry_as_designed(examples):

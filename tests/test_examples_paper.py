@@ -129,3 +129,17 @@ def test_paper_geometry_runs_end_to_end(tmp_path, capsys):
     np.testing.assert_array_equal(s.initial_guesses, base.estimates[-1])
     assert [t.beta for t in s.teams] == [0.0, 0.0] and s.turn_rate_deg == 60.0
     assert "gaps of the mean bearings" in capsys.readouterr().out
+
+
+def test_compare_modes_prints_the_gains(tmp_path, capsys):
+    # examples/compare_modes.py: both modes on a look-ahead scenario (by default all three), the
+    # times to 1e-3 and 1e-4 m^2 with the horizon's gain, the figures of merit and a figure.
+    example = load_example("compare_modes")
+    assert example.main.__defaults__[-1] == example.LOOKAHEAD and set(example.LOOKAHEAD) <= set(example.NAMES)
+    out = example.main(show=False, steps=6, out_dir=tmp_path, horizon=4, names=("lookahead_pocket",))
+    gains = out["lookahead_pocket"]["gains"]
+    assert sorted(g.target_area_m2 for g in gains) == [1e-4, 1e-3]  # one team, two levels
+    printed = capsys.readouterr().out
+    assert "horizon sooner by" in printed and "final RMSE" in printed and "A_1sigma <= 0.0001 m^2: reached by either mode" in printed
+    assert_images([tmp_path / "compare_lookahead_pocket.png"])
+    assert (tmp_path / "lookahead_pocket" / "horizon" / "result.json").exists()

@@ -20,7 +20,7 @@ variants already in the file are kept, the same ones replaced) and prints markdo
 Usage::
 
     .venv/bin/python benchmarks/bench_lookahead.py [--steps 2000] [--seeds 0 1] [--scenarios lookahead_bunched ...]
-        [--variants today mission] [--workers 2] [--save out/lookahead] [--table-only]
+        [--variants today time_left] [--workers 2] [--save out/lookahead] [--table-only]
 
 Horizon runs take 25-100 ms a step on two shared cores (fatrop, H = 20): all shipped
 scenarios, one seed, 2000 steps, about an hour with two workers.

@@ -45,6 +45,7 @@ if str(HERE.parent) not in sys.path:  # run from a checkout without installing
 import numpy as np  # noqa: E402
 
 from _common import SCENARIOS, atomic_write_json, jsonable, machine_info  # noqa: E402
+from planner.studies.comparison import format_gain  # noqa: E402
 
 DEFAULT_OUT = HERE / "results_lookahead.json"
 FORMAT = "uavplan-benchmarks-lookahead"
@@ -129,11 +130,7 @@ def _gain(m, h) -> float:
 
 
 def _pct(g: float) -> str:
-    if math.isnan(g):
-        return "-"
-    if math.isinf(g):
-        return "never (myopic did)" if g < 0 else "only horizon"
-    return f"{100 * g:+.1f} %"
+    return format_gain(g, "myopic", "horizon")
 
 
 def tables(runs: list[dict], steps: int, horizon: int, variants) -> str:

@@ -82,12 +82,12 @@ def target_gains(results: dict, targets=TARGET_AREAS, base: str = "myopic", othe
     ]
 
 
-def format_gain(gain: float) -> str:
-    """``"+12.3 %"``, ``"-4.0 %"``; ``"only <base>"`` / ``"only <other>"`` / ``"-"`` where one or neither reached the level."""
+def format_gain(gain: float, base: str = "base", other: str = "other") -> str:
+    """``"+12.3 %"``, ``"-4.0 %"``; ``"<base> only"`` / ``"<other> only"`` / ``"-"`` where one or neither reached the level."""
     if math.isnan(gain):
         return "-"
     if math.isinf(gain):
-        return "base only" if gain < 0 else "other only"
+        return f"{base} only" if gain < 0 else f"{other} only"
     return f"{100 * gain:+.1f} %"
 
 
@@ -101,7 +101,7 @@ def format_gains(gains: list[TargetGain], team_names=None) -> str:
     for g in gains:
         name = team_names[g.team] if team_names else f"team {g.team + 1}"
         cells = [f"{t:.0f}" if math.isfinite(t) else "never" for t in (g.base_s, g.other_s)]
-        label = format_gain(g.gain).replace("base", base).replace("other", other)
+        label = format_gain(g.gain, base, other)
         rows.append((name, f"{g.target_area_m2:g}", *cells, label))
     widths = [max(len(r[c]) for r in (head, *rows)) for c in range(len(head))]
     line = lambda r: "  ".join(f"{v:<{w}}" if c == 0 else f"{v:>{w}}" for c, (v, w) in enumerate(zip(r, widths)))  # noqa: E731

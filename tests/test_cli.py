@@ -689,3 +689,6 @@ def test_run_horizon_with_the_solver_options(tmp_path):
                   "--circle-horizon", "8", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "--circle-horizon (8) must not exceed --horizon (6)" in bad.stderr
     assert not (tmp_path / "bad" / "result.npz").exists()
+    bad = uavplan("montecarlo", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--runs", "1", "--steps", "2", "--horizon", "6",
+                  "--circle-horizon", "8", "--out", str(tmp_path / "badmc"))
+    assert bad.returncode == 2 and "--circle-horizon (8) must not exceed --horizon (6)" in bad.stderr

@@ -13,6 +13,7 @@ from .common import (
     _check_out,
     _default_out,
     _fmt,
+    _horizon_options,
     _load_scenario,
     _one_line,
     _phases,
@@ -96,7 +97,7 @@ def cmd_montecarlo(args) -> int:
         out_dir=out,
         horizon=args.horizon,
         gradient=args.gradient,
-        horizon_options=dict(solver=args.solver, jit=args.jit, circle_horizon=args.circle_horizon, terminal=args.terminal) if args.mode == "horizon" else None,
+        horizon_options=_horizon_options(args) if args.mode == "horizon" else None,
         target_area=args.target_area,
         keep_runs=False,
     )

@@ -275,15 +275,20 @@ def _report_result(result, label: str) -> list[str]:
     return lines
 
 
-def _horizon_planner(scenario, args):
-    """The horizon planner the command line asks for (``--horizon``, ``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``)."""
-    from ..steering import RecedingHorizonPlanner
-
+def _horizon_options(args) -> dict:
+    """The horizon planner's options the command line asks for (``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``)."""
     circle = getattr(args, "circle_horizon", None)
     if circle is not None and circle > args.horizon:
         raise UsageError(f"--circle-horizon ({circle}) must not exceed --horizon ({args.horizon})")
-    return RecedingHorizonPlanner(scenario, horizon=args.horizon, gradient=args.gradient, solver=getattr(args, "solver", "fatrop"),
-                                  jit=bool(getattr(args, "jit", False)), circle_horizon=circle, terminal=getattr(args, "terminal", "fixed"))
+    return dict(solver=getattr(args, "solver", "fatrop"), jit=bool(getattr(args, "jit", False)), circle_horizon=circle,
+                terminal=getattr(args, "terminal", "fixed"))
+
+
+def _horizon_planner(scenario, args):
+    """The horizon planner the command line asks for (``--horizon`` and :func:`_horizon_options`)."""
+    from ..steering import RecedingHorizonPlanner
+
+    return RecedingHorizonPlanner(scenario, horizon=args.horizon, gradient=args.gradient, **_horizon_options(args))
 
 
 def _simulate(scenario, args, mode: str, description: str):

@@ -1,7 +1,7 @@
 """What the receding-horizon planner executes: the plan's first step if certified, else the myopic step.
 
-* :func:`myopic_fallback`: the myopic step that replaces a plan the solver did not give (or
-  the safety layer did not certify), as a one-node plan;
+* :func:`myopic_step`: the myopic step that replaces a plan the solver did not give (or
+  the safety layer did not certify); :func:`first_node_only` makes it a one-node plan;
 * :func:`certified`: a plan whose first step the safety layer
   (:mod:`planner.steering.safety`) certifies, or the certified myopic step, saying so
   (``fallback``, ``status``, ``safety_changed``, ``unsafe``).

@@ -296,14 +296,6 @@ class MyopicPlanner:
         values = np.where(singular, -np.inf, values)
         return MyopicPlan(new_p, new_h, grad, values, singular, constrained, time.perf_counter() - t0)
 
-    def _evaluate(self, P, S, team_sensors, priors):
-        lay = self.layout
-        f = build_steering(team_sensors, lay.threat_centers.shape[0])
-        prior_block = np.concatenate(list(priors), axis=1) if len(priors) else np.zeros((2, 0))
-        out = f(P, P, S, lay.noise_vector, lay.betas, lay.threat_centers, lay.threat_kappas, lay.clearance, prior_block)
-        values = np.array(out[0]).ravel()
-        return values, np.array(out[1]), np.array(out[2]).ravel(), np.array(out[3]).ravel()
-
     def _finite_difference(self, P, S, team_sensors, priors, base_values) -> np.ndarray:
         """Forward differences of eq. (7): one coordinate of one UAV per team perturbed at a time."""
         lay = self.layout

@@ -1,5 +1,7 @@
 """Receding-horizon planner (fatrop and IPOPT): constraints on every executed step, warm starts, solver reuse, fallback."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -43,7 +45,8 @@ def test_constraints_hold_on_every_executed_step(horizon_run):
     assert d.min() >= planner.min_separation * (1 - 1e-4)
     # Two teams crossing near their keep-out circles: the plan is flown on nearly every step.
     assert (~r.fallback).mean() >= 0.95
-    flown = {s.split("; ipopt: ")[-1].replace(" (start kept)", "").replace(" (feasible, accepted)", "") for s in r.solver_status[~r.fallback]}
+    last = [re.split(r"; (?:ipopt|relaxed): ", s)[-1] for s in r.solver_status[~r.fallback]]  # the solve whose plan was flown
+    flown = {s.replace(" (start kept)", "").replace(" (feasible, accepted)", "") for s in last}
     assert flown <= {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Success", "StopAtAcceptablePoint", "MaxIterExceeded", "LineSearchFailed"}
 
 
@@ -109,12 +112,39 @@ def test_injected_solver_failure_falls_back_to_the_myopic_step(solver, options, 
     np.testing.assert_allclose(np.linalg.norm(np.diff(r.positions, axis=0), axis=-1), scenario.step_length, rtol=1e-9)
 
 
-def test_a_failed_fatrop_solve_is_rescued_by_ipopt():
+def test_a_failed_fatrop_solve_is_retried_on_relaxed_bounds():
     scenario = _two_close_teams()
     P, H, S, sensors = _state(scenario)
     plan = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0}).plan(P, H, S, sensors)
+    # no iteration at all: the retry keeps the feasible start (no worse than itself), certified
+    assert plan.success and not plan.fallback and plan.solver == "fatrop"
+    assert plan.status == "MaxIterExceeded (infeasible point); relaxed: MaxIterExceeded (feasible, accepted)"
+
+
+def test_a_failed_relaxed_retry_is_rescued_by_ipopt_then_by_the_start(monkeypatch):
+    scenario = _two_close_teams()
+    P, H, S, sensors = _state(scenario)
+    planner = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0})
+    form = planner._form
+    solve = form.solve
+
+    def failing(problem, x0, lam_x0, lam_g0, p, relax=False):
+        out = solve(problem, x0, lam_x0, lam_g0, p, relax=relax)
+        if relax:
+            out.accepted, out.status = False, "forced failure"
+        return out
+
+    monkeypatch.setattr(form, "solve", failing)
+    plan = planner.plan(P, H, S, sensors)
     assert plan.success and not plan.fallback and plan.solver == "ipopt"
-    assert plan.status.startswith("MaxIterExceeded") and "; ipopt: Solve_Succeeded" in plan.status
+    assert plan.status == "MaxIterExceeded (infeasible point); relaxed: forced failure; ipopt: Solve_Succeeded"
+    # IPOPT failing too: the start itself is flown (it meets the bounds relaxed to it)
+    planner = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0}, ipopt_options={"max_iter": 0})
+    solve = planner._form.solve
+    monkeypatch.setattr(planner._form, "solve", failing)
+    plan = planner.plan(P, H, S, sensors)
+    assert plan.success and not plan.fallback and plan.solver == "fatrop"
+    assert plan.status.startswith("MaxIterExceeded (infeasible point); relaxed: forced failure; ipopt: Maximum_Iterations_Exceeded") and plan.status.endswith("; start kept")
 
 
 def test_horizon_result_fields(horizon_run):

@@ -118,10 +118,15 @@ def test_constraints_hold_at_returned_points_in_closed_loop(solver):
     hard = scenario.teams[0].hard_radius
     margin = planner.myopic.keep_out_margin
     relaxed = 0
+    retried = [p for _, p in accepted if "relaxed:" in p.status]
+    assert len(retried) <= 0.1 * len(accepted)
     for (P, H, S, ts, priors), plan in accepted:
         # Every node keeps the margin beyond the keep-out radius, or (where the estimate moved
-        # toward a UAV) as much as the farther of its current loiter circles keeps.
-        d = np.linalg.norm(plan.trajectory - S[0], axis=-1)
+        # toward a UAV) as much as the farther of its current loiter circles keeps. A plan of
+        # the relaxed retry is held to that at its first node, the step flown (its later nodes
+        # keep what its start kept, see test_a_relaxed_retry_is_no_worse_than_its_start).
+        nodes = 1 if "relaxed:" in plan.status else len(plan.trajectory)
+        d = np.linalg.norm(plan.trajectory[:nodes] - S[0], axis=-1)
         safety = planner.myopic.safety
         circles = np.linalg.norm(turn_centres(P, H, safety.R, safety.phi)[0] - S[0], axis=-1).max(axis=1) - safety.R
         asked = np.minimum(hard + margin, circles - 0.5)
@@ -129,7 +134,7 @@ def test_constraints_hold_at_returned_points_in_closed_loop(solver):
         relaxed += int(np.any(asked < hard + margin))
         turns = wrap_angle(np.diff(np.concatenate([H[None], plan.heading_trajectory]), axis=0))
         assert np.all(np.abs(turns) <= np.array(planner.blocks)[:, None] * scenario.max_turn * (1 + 1e-9) + 1e-12)
-        gaps = np.linalg.norm(plan.trajectory[:, :, None] - plan.trajectory[:, None], axis=-1)
+        gaps = np.linalg.norm(plan.trajectory[:nodes, :, None] - plan.trajectory[:nodes, None], axis=-1)
         gaps[:, np.arange(3), np.arange(3)] = np.inf
         assert gaps.min() >= scenario.min_separation
     assert relaxed < 0.5 * len(accepted)
@@ -349,3 +354,49 @@ def test_bad_arguments(fig1a):
         RecedingHorizonPlanner(fig1a, solver="ipopt", jit=True)
     with pytest.raises(TypeError, match="jit"):
         RecedingHorizonPlanner(fig1a, jit="yes")
+
+
+def test_a_relaxed_retry_is_no_worse_than_its_start():
+    """A start that cuts through the keep-out circle: the relaxed bounds hold the start (inside the
+    solver's bounds, every other row untouched), and the relaxed solve returns a plan that violates
+    no row more than the start did, with an objective no lower."""
+    scenario = close_scenario(("SC", "SC", "AOA"), distance=6000.0)
+    P, H, S, sensors = _start(scenario)
+    H = np.arctan2(-P[:, 1], -P[:, 0])  # every UAV heads straight at the emitter
+    planner = RecedingHorizonPlanner(scenario, horizon=12)
+    planner.plan(P, H, S, sensors)
+    problem = planner._previous_problem
+    p = planner._parameters(P, H, S, np.zeros((1, 2, 2)))
+    x0 = problem.roll(np.zeros((3, problem.horizon)), p)  # straight on: the later nodes cross the circle
+    g0 = np.array(problem.constraints(x0, p)).ravel()
+    ineq = ~np.array(problem.equality)
+    short = problem.row_scale * np.maximum(problem.lbg - g0, g0 - problem.ubg)
+    assert short[ineq].max() > 0.05  # the start violates rows
+
+    (lbg, ubg), (slbg, subg), relaxed = problem.relaxed_bounds(x0, p, sw.BACKOFF)
+    changed = (lbg != problem.lbg) | (ubg != problem.ubg)
+    assert relaxed == int(changed.sum()) > 0 and not np.any(changed & ~ineq)
+    assert np.all(g0[ineq] > slbg[ineq]) and np.all(g0[ineq] < subg[ineq])
+    assert np.all(lbg <= problem.lbg) and np.all(ubg >= problem.ubg)
+
+    sol = planner._form.solve(problem, x0, None, None, p, relax=True)
+    assert sol.accepted
+    g = np.array(problem.constraints(sol.x, p)).ravel()
+    worse = problem.row_scale * (np.maximum(problem.lbg - g, g - problem.ubg) - np.maximum(short / problem.row_scale, 0))
+    assert worse[ineq].max() <= sw.FEASIBILITY_TOL
+    assert np.abs(g[~ineq] - problem.lbg[~ineq]).max() <= sw.FEASIBILITY_TOL  # the dynamics hold
+    assert sol.objective >= sol.initial_objective - 1e-9
+    # its worst violation of the true bounds is no more than the start's
+    assert problem.violation(sol.x, p) <= short[ineq].max() + sw.FEASIBILITY_TOL
+
+
+def test_horizon_plans_on_where_the_myopic_step_slides_along_a_zone():
+    """zones_concave: the myopic layer brings UAVs to within metres of the C-shaped zone; the horizon
+    NLP's conservative rows then reject every shifted start (before the relaxed retry: 81 of 700
+    steps fell back, all from step 513 on). With the retry it keeps planning, and stays safe."""
+    scenario = load("zones_concave.toml")
+    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    r = simulate(scenario, steps=560, mode="horizon", seed=0, planner=planner)
+    assert int(r.fallback[480:].sum()) <= 2
+    assert any("relaxed:" in s for s in r.solver_status[480:])
+    assert not r.unsafe.any()

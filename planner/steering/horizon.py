@@ -172,10 +172,14 @@ class RecedingHorizonPlanner:
         JIT compilation); ``"adaptive"``: only those the plan can reach (rebuilt when that
         changes). Default ``"all"`` for fatrop, ``"adaptive"`` for IPOPT.
     rescue : bool
-        fatrop only: a solve that fails is retried once by IPOPT on the lifted NLP, from the
-        same start, before the step falls back to the myopic step. fatrop has no
-        feasibility restoration; IPOPT's recovers most starts fatrop cannot (plans say which
-        solver gave them, ``solver``).
+        fatrop only: a solve that fails is retried from the same start, first by fatrop on
+        the bounds relaxed to the start (every row the start violates asked to be no worse;
+        status ``"<fatrop's>; relaxed: <fatrop's>"``), then by IPOPT on the lifted NLP, and if
+        both fail the start itself is the plan; only then, or where the first step does not
+        certify, the step falls back to the myopic step. fatrop has no feasibility
+        restoration: a shifted start that a conservative row rejects (a UAV the myopic step
+        left against a zone) would otherwise fall back on every step (plans say which solver
+        gave them, ``solver``).
     """
 
     def __init__(
@@ -432,7 +436,7 @@ class RecedingHorizonPlanner:
         self.jit_used = out.jit
         solver = self.solver
         if not out.accepted and self._rescue is not None:
-            out, form, problem, solver = self._rescued(out, form, problem, team_sensors, constraints, start_psi, start_pos, p)
+            out, form, problem, solver = self._rescued(out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p)
         if out.accepted:
             self._previous = ((team_sensors, constraints), out.x, out.lam_x, out.lam_g)
             self._previous_headings = headings.copy()
@@ -465,13 +469,22 @@ class RecedingHorizonPlanner:
             nodes=Hn,
         )
 
-    def _rescued(self, out, form, problem, team_sensors, constraints, start_psi, start_pos, p):
-        """A failed fatrop solve retried by IPOPT (with its feasibility restoration) from the same start, on the lifted NLP.
+    def _rescued(self, out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p):
+        """A failed fatrop solve retried from the same start: by fatrop on bounds relaxed to the start, then by IPOPT.
 
-        Returns ``(solution, form, problem, solver)``: the rescue's solution (its status, iterations
-        and solver time include fatrop's), and the form, problem and solver name of the plan:
-        the rescue's if it was accepted, else the ones given.
+        The relaxed retry (:meth:`StagewiseForm.solve` with ``relax``) asks no row to be better
+        than the start has it; if it accepts nothing, IPOPT (with its feasibility restoration)
+        solves the lifted NLP; if that fails too, the start itself is the plan (it meets the
+        relaxed bounds, :meth:`StagewiseForm.start_plan`). Returns ``(solution, form, problem,
+        solver)``: the rescue's solution (its status, iterations and solver time include
+        fatrop's), and the form, problem and solver name of the plan.
         """
+        relaxed = form.solve(problem, x0, None, None, p, relax=True)
+        relaxed.status, relaxed.iterations, relaxed.solver_time = (f"{out.status}; relaxed: {relaxed.status}", relaxed.iterations + out.iterations,
+                                                                   relaxed.solver_time + out.solver_time)
+        if relaxed.accepted:
+            return relaxed, form, problem, self.solver
+        out = relaxed
         lifted = self._rescue.problem(tuple(team_sensors), constraints)
         rescued = self._rescue.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
         log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)
@@ -480,7 +493,7 @@ class RecedingHorizonPlanner:
         rescued.solver_time += out.solver_time
         if rescued.accepted:
             return rescued, self._rescue, lifted, "ipopt"
-        return rescued, form, problem, self.solver
+        return form.start_plan(problem, x0, p, rescued, relaxed.initial_objective), form, problem, self.solver
 
     def _executed(self, form, problem, x, P, headings, S):
         """The first step of an accepted solution ``x``, kept out of the keep-out for ever, and the planned nodes.

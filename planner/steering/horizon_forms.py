@@ -150,10 +150,20 @@ class StagewiseForm:
         u0 = np.clip(np.diff(np.concatenate([headings[None], node_psi]), axis=0), -limit, limit)
         return (problem.roll(u0.T, p), *zeros)
 
-    def solve(self, problem, x0, lam_x0, lam_g0, p) -> Solution:
+    def solve(self, problem, x0, lam_x0, lam_g0, p, relax: bool = False) -> Solution:
+        """fatrop from ``x0``; with ``relax``, on the bounds relaxed to the start (:meth:`StagewiseNLP.relaxed_bounds`).
+
+        A relaxed solve is a retry: the start meets its bounds, so a plan it accepts is no
+        worse than the start in every row and in the objective (and where it accepts none, the
+        start itself is such a plan: :meth:`start_plan`).
+        """
         solver = problem.solver("fatrop", self.options)
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)
-        lbg, ubg = problem.solver_bounds(BACKOFF)
+        bounds = None
+        if relax:
+            bounds, (lbg, ubg), _ = problem.relaxed_bounds(x0, p, BACKOFF)
+        else:
+            lbg, ubg = problem.solver_bounds(BACKOFF)
         t1 = time.perf_counter()
         sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         solver_time = time.perf_counter() - t1
@@ -163,7 +173,7 @@ class StagewiseForm:
         status = FATROP_STATUS.get(int(stats.get("fatrop", {}).get("return_flag", 6)), "Unknown")
         x = np.array(sol["x"]).ravel()
         objective = -float(sol["f"])
-        violation = _violation(np.array(sol["g"]).ravel(), problem, x, lbx, ubx)
+        violation = _violation(np.array(sol["g"]).ravel(), problem, x, lbx, ubx, bounds)
         if np.any((x < lbx) | (x > ubx)):
             # fatrop relaxes its bounds by a hair: turns just beyond the limit are clipped to
             # it and the states re-rolled, so the turn limit holds exactly.
@@ -172,7 +182,7 @@ class StagewiseForm:
         if violation > FEASIBILITY_TOL:
             x = problem.polish(x, p)  # states re-rolled from the controls: the dynamics hold exactly
             f, g = problem.evaluate(x, p)
-            objective, violation = float(f), _violation(np.array(g).ravel(), problem, x, lbx, ubx)
+            objective, violation = float(f), _violation(np.array(g).ravel(), problem, x, lbx, ubx, bounds)
         initial_objective = problem.objective_value(x0, p, "fatrop")
         feasible = violation <= FEASIBILITY_TOL and np.isfinite(objective)
         # The start's violation, evaluated only where a decision needs it (most solves end
@@ -181,7 +191,7 @@ class StagewiseForm:
 
         def start_violation() -> float:
             if "v" not in start:
-                start["v"] = problem.violation(x0, p, lbx, ubx)
+                start["v"] = problem.violation(x0, p, lbx, ubx, bounds)
             return start["v"]
 
         accepted = status in ACCEPTED and feasible
@@ -197,3 +207,16 @@ class StagewiseForm:
             status = f"{status} (start kept)"
         return Solution(x, np.zeros(problem.n_x), np.zeros(problem.n_g), status, int(stats.get("iter_count", 0)), solver_time,
                         objective, initial_objective, accepted, jit=problem.jit_used("fatrop"))
+
+    def start_plan(self, problem, x0, p, failed: Solution, objective: float) -> Solution:
+        """The start ``x0`` (objective ``objective``) as the plan, after the solves of ``failed`` accepted nothing.
+
+        The start meets the bounds relaxed to it (:meth:`StagewiseNLP.relaxed_bounds`) by
+        construction, unless it is not finite: accepted then, its first step is certified as
+        any plan's. ``failed`` gives the status, iterations and solver time so far.
+        """
+        lbx, ubx = problem.bounds(self.planner.layout.max_turn)
+        bounds, _, _ = problem.relaxed_bounds(x0, p, BACKOFF)
+        ok = np.isfinite(objective) and problem.violation(x0, p, lbx, ubx, bounds) <= FEASIBILITY_TOL
+        return Solution(x0, np.zeros(problem.n_x), np.zeros(problem.n_g), f"{failed.status}; start kept", failed.iterations,
+                        failed.solver_time, objective, objective, bool(ok), jit=problem.jit_used("fatrop"))

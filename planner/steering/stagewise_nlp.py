@@ -124,8 +124,6 @@ SUBOPTIMAL = {"MaxIterExceeded", "LineSearchFailed", "Maximum_Iterations_Exceede
 FEASIBILITY_TOL = 1e-6
 
 
-
-
 @dataclass(frozen=True, eq=False)
 class StagewiseNLP:
     """A built stage-wise horizon NLP: solvers, evaluation functions, sizes and index maps.
@@ -326,9 +324,29 @@ class StagewiseNLP:
         ubg[ineq & np.isfinite(ubg)] -= backoff
         return lbg, ubg
 
-    def violation(self, x, p, lbx=None, ubx=None) -> float:
-        """Largest violation of the true bounds at ``x``, in the units of ``_build``'s rows."""
-        return _violation(np.array(self.constraints(x, p)).ravel(), self, x, lbx, ubx)
+    def violation(self, x, p, lbx=None, ubx=None, bounds=None) -> float:
+        """Largest violation of the true bounds (or of ``bounds``, ``(lbg, ubg)``) at ``x``, in the units of ``_build``'s rows."""
+        return _violation(np.array(self.constraints(x, p)).ravel(), self, x, lbx, ubx, bounds)
+
+    def relaxed_bounds(self, x0, p, backoff: float) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], int]:
+        """Bounds the start ``x0`` meets: ``((lbg, ubg), (solver_lbg, solver_ubg), relaxed)``.
+
+        Every inequality that ``x0`` meets with less than ``2 backoff`` to spare is moved to
+        ``2 backoff`` beyond ``x0`` (then the solver's bounds, tightened by ``backoff``, hold it
+        inside); the others, and the dynamics, keep their bounds. ``relaxed``: rows moved.
+        """
+        g0 = np.array(self.constraints(x0, p)).ravel()
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        ineq = ~np.array(self.equality)
+        margin = 2.0 * backoff
+        low = ineq & np.isfinite(lbg) & (g0 < lbg + margin)
+        high = ineq & np.isfinite(ubg) & (g0 > ubg - margin)
+        lbg[low] = np.minimum(lbg[low], g0[low] - margin)
+        ubg[high] = np.maximum(ubg[high], g0[high] + margin)
+        solver_lbg, solver_ubg = lbg.copy(), ubg.copy()
+        solver_lbg[ineq & np.isfinite(lbg)] += backoff
+        solver_ubg[ineq & np.isfinite(ubg)] -= backoff
+        return (lbg, ubg), (solver_lbg, solver_ubg), int(np.count_nonzero(low | high))
 
 
 @lru_cache(maxsize=32)
@@ -569,12 +587,13 @@ def _read_only(*arrays) -> tuple[np.ndarray, ...]:
     return arrays
 
 
-def _violation(g, nlp: StagewiseNLP, x, lbx=None, ubx=None) -> float:
-    """Largest bound violation of ``g`` (unscaled rows) and of ``x``; inf where not finite."""
+def _violation(g, nlp: StagewiseNLP, x, lbx=None, ubx=None, bounds=None) -> float:
+    """Largest bound violation of ``g`` (unscaled rows; of ``bounds = (lbg, ubg)`` if given, else the NLP's) and of ``x``; inf where not finite."""
     x = np.asarray(x, dtype=float).ravel()
     if not (np.all(np.isfinite(g)) and np.all(np.isfinite(x))):
         return np.inf
-    worst = float(np.max(nlp.row_scale * np.maximum(nlp.lbg - g, g - nlp.ubg), initial=0.0))
+    lbg, ubg = (nlp.lbg, nlp.ubg) if bounds is None else bounds
+    worst = float(np.max(nlp.row_scale * np.maximum(lbg - g, g - ubg), initial=0.0))
     if lbx is not None:
         worst = max(worst, float(np.max(np.maximum(lbx - x, x - ubx), initial=0.0)))
     return worst

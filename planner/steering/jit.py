@@ -39,7 +39,12 @@ def compiler_available() -> str | None:
     return None
 
 
-JIT_FLAGS = ("-O1", "-fPIC", "-shared")
+# -O1 with -fno-math-errno: the generated code never reads errno, so gcc may inline sqrt
+# instead of calling libm for the errno check; the results are bit-identical. Measured on
+# fig1a's structure (2 teams x 3, H = 20): nlp_hess_l 160 -> 128 us per evaluation, the other
+# callbacks unchanged, compilation as long as -O1 alone (about 80 s). -O2 and -O3 gave no
+# faster callbacks (within 3 %) for 1.6x and 1.7x the compilation time.
+JIT_FLAGS = ("-O1", "-fno-math-errno", "-fPIC", "-shared")
 
 
 def compiled_nlp(nlp: dict, name: str, plugin: str, options: dict, flags=JIT_FLAGS) -> str | None:

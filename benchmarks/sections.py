@@ -448,6 +448,13 @@ def _solver_of(hp, problem):
     return problem.solver
 
 
+def _solver_stats(hp, problem) -> dict:
+    """The statistics of the planner's last solve on ``problem`` (fatrop solves through a buffered kernel with its own memory)."""
+    if hp.solver == "fatrop":
+        return problem.solver_stats("fatrop", hp._form.options)
+    return problem.solver.stats()
+
+
 def _create_solver(hp, problem) -> float:
     """Create the solver of ``problem`` now (fatrop creates it on its first solve; JIT compiles there), timed, s."""
     t0 = time.perf_counter()
@@ -477,7 +484,7 @@ def _record_calls(hp):
         builds = hp.builds
         plan = method(hp, P, H, S, ts, priors)
         problem = _problem_in_force(hp, ts)
-        st = _solver_of(hp, problem).stats()
+        st = _solver_stats(hp, problem)
         evals = {k[len("t_wall_nlp_"):]: float(v) for k, v in st.items() if k.startswith("t_wall_nlp_")}
         timers = {k: float(v) for k, v in st.get("fatrop", {}).items() if k in FATROP_TIMERS or k == "time_total"}
         rebuilt = hp.builds > builds

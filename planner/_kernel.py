@@ -40,6 +40,14 @@ class BufferedFunction:
         for i, out in enumerate(self._outs):
             self._buffer.set_res(i, memoryview(out))
 
+    def stats(self) -> dict:
+        """The function's statistics of the last call through this kernel.
+
+        A kernel evaluates in its own memory of the function, so ``function.stats()`` does
+        not see its calls.
+        """
+        return self.function.stats() if self._buffer is None else self._buffer.stats()
+
     def set(self, index: int, value) -> None:
         """Write input ``index`` once (for inputs that stay the same between calls)."""
         self._args[index][:] = np.asarray(value, dtype=float).ravel(order="F")

@@ -78,7 +78,7 @@ def test_fatrop_detects_the_stage_structure(fig1a_state):
     planner = RecedingHorizonPlanner(scenario, horizon=20)
     plan = planner.plan(P, H, S, sensors, fim_prior=priors)
     assert plan.success and plan.solver == "fatrop" and plan.nodes == 20
-    stats = planner.problem(planner._team_sensors_now).solver("fatrop", sw.STAGEWISE_FATROP).stats()
+    stats = planner.problem(planner._team_sensors_now).solver_stats("fatrop", sw.STAGEWISE_FATROP)
     assert stats["N"] == 20
     assert list(stats["nx"]) == [6] + [24] * 20  # 3 U + 3 N states per node
     assert list(stats["nu"]) == [0] + [6] * 19 + [0]

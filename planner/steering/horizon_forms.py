@@ -151,19 +151,18 @@ class StagewiseForm:
         return (problem.roll(u0.T, p), *zeros)
 
     def solve(self, problem, x0, lam_x0, lam_g0, p) -> Solution:
-        solver = problem.solver("fatrop", self.options)
+        solver = problem.solver_kernel("fatrop", self.options)
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)
         lbg, ubg = problem.solver_bounds(BACKOFF)
         t1 = time.perf_counter()
-        sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        x, f, g, *_ = solver(x0, p, lbx, ubx, lbg, ubg)
         solver_time = time.perf_counter() - t1
         stats = solver.stats()
         # The C interface returns 1 for both an acceptable point and the iteration limit; the
         # solver's own flag tells them apart.
         status = FATROP_STATUS.get(int(stats.get("fatrop", {}).get("return_flag", 6)), "Unknown")
-        x = np.array(sol["x"]).ravel()
-        objective = -float(sol["f"])
-        violation = _violation(np.array(sol["g"]).ravel(), problem, x, lbx, ubx)
+        objective = -float(f.item())
+        violation = _violation(g, problem, x, lbx, ubx)
         if np.any((x < lbx) | (x > ubx)):
             # fatrop relaxes its bounds by a hair: turns just beyond the limit are clipped to
             # it and the states re-rolled, so the turn limit holds exactly.

@@ -265,6 +265,24 @@ class StagewiseNLP:
             log.info("created %s solver on the stage-wise NLP in %.2f s", name, time.perf_counter() - t0)
         return solver
 
+    def solver_kernel(self, name: str, options: dict | None = None) -> BufferedFunction:
+        """Solver ``name`` (:meth:`solver`) called through buffers, one kernel per thread.
+
+        ``kernel(x0, p, lbx, ubx, lbg, ubg) -> (x, f, g, lam_x, lam_g, lam_p)``, the same numbers
+        as ``solver(x0=x0, p=p, ...)``, evaluated in preallocated buffers instead of through
+        CasADi matrices (measured on fig1a, H = 20: about 0.6 ms less per warm call). The
+        kernel solves in its own memory of the solver: its statistics are ``kernel.stats()``
+        (:meth:`solver_stats`), not ``solver(...).stats()``.
+        """
+        solver = self.solver(name, options)
+        return self._kernel(("solver", id(solver)), solver)
+
+    def solver_stats(self, name: str, options: dict | None = None) -> dict:
+        """Statistics of the last solve by solver ``name`` in this thread: through :meth:`solver_kernel` if it solved, else a plain call's."""
+        solver = self.solver(name, options)
+        kernel = self.memo.get(("kernel", ("solver", id(solver)), threading.get_ident()))
+        return solver.stats() if kernel is None else kernel.stats()
+
     def objective_value(self, x, p, solver: str | None = None) -> float:
         """The objective at ``x``, through solver ``solver``'s compiled ``nlp_f`` where JIT is in use."""
         lib = self.jit_libraries.get(solver) if solver is not None else None

@@ -77,7 +77,8 @@ class Proximity:
         can any of its loiter disks, whatever heading it takes; likewise a pair farther
         apart than ``4 R + 2 L + s``. The distances are cached: a UAV whose nearest
         obstacle was ``D`` beyond reach stays out of reach until it (and its team's
-        estimate) has moved ``D`` in all.
+        estimate) has moved ``D`` in all from where it was checked, whatever state that was
+        (the flown one, or another such as the horizon start's first node).
         """
         U = P.shape[0]
         lay = self.layout
@@ -125,15 +126,6 @@ class Proximity:
         if plain:
             self._cache = (P.copy(), S[team].copy(), budget, pair_budget, act if act is self._ones else act.copy())
         return near
-
-    def _near_uncached(self, P, S, act, tier: _Tier) -> "_Near":
-        """:meth:`_near` for a state other than the flown one (the distance cache is kept as it is)."""
-        cache = self._cache
-        self._cache = None
-        try:
-            return self._near(P, S, act, tier)
-        finally:
-            self._cache = cache
 
     def _quick_far(self, P, S, act) -> bool:
         """Whether, by the distance cache alone, nothing is within reach (few array operations)."""

@@ -183,14 +183,17 @@ class SafetyLayer(Proximity):
         """(U,) sides (``+1`` left, ``-1`` right) that make a state safe, or None if none do.
 
         With the buffers if possible, else at the exact limits. The horizon planner asks this
-        of its start's first node: the sides the NLP's escape rows then keep.
+        of its start's first node: the sides the NLP's escape rows then keep. What is near
+        that state is checked through the distance cache, whose budgets hold for any state
+        (one step from the flown one here): while nothing can be within reach, the check is
+        skipped.
         """
         P = np.asarray(positions, dtype=float)
         H = np.asarray(headings, dtype=float)
         S = np.asarray(estimates, dtype=float)
         act = self._all_active(P.shape[0]) if active is None else np.asarray(active, dtype=bool)
         tiers = self._tiers(P.shape[0], None)
-        near = self._near_uncached(P, S, act, tiers[0])
+        near = self._near(P, S, act, tiers[0])
         for tier in tiers:
             ok, sides = self._state_sides(P, H, S, act, near, tier)
             if ok:
@@ -277,8 +280,10 @@ class SafetyLayer(Proximity):
         static_near, pairs = near.static, near.pairs
         U = P.shape[0]
         allowed = np.ones((U, 2), dtype=bool)
-        centres, offsets = turn_centres(P, H, self.R, self.phi)
-        for u in np.flatnonzero(static_near & act):
+        check = np.flatnonzero(static_near & act)
+        if check.size or pairs:  # the loiter circles matter only where something is near
+            centres, offsets = turn_centres(P, H, self.R, self.phi)
+        for u in check:
             allowed[u] = self._static(u, P[u], P[u : u + 1], centres[u : u + 1], S, near).slacks(u, tier)[2][0] >= 0
         forbidden = []
         for u, v in pairs:

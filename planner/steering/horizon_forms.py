@@ -157,7 +157,7 @@ class StagewiseForm:
         worse than the start in every row and in the objective (and where it accepts none, the
         start itself is such a plan: :meth:`start_plan`).
         """
-        solver = problem.solver("fatrop", self.options)
+        solver = problem.solver_kernel("fatrop", self.options)
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)
         bounds = None
         if relax:
@@ -165,15 +165,14 @@ class StagewiseForm:
         else:
             lbg, ubg = problem.solver_bounds(BACKOFF)
         t1 = time.perf_counter()
-        sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        x, f, g, *_ = solver(x0, p, lbx, ubx, lbg, ubg)
         solver_time = time.perf_counter() - t1
         stats = solver.stats()
         # The C interface returns 1 for both an acceptable point and the iteration limit; the
         # solver's own flag tells them apart.
         status = FATROP_STATUS.get(int(stats.get("fatrop", {}).get("return_flag", 6)), "Unknown")
-        x = np.array(sol["x"]).ravel()
-        objective = -float(sol["f"])
-        violation = _violation(np.array(sol["g"]).ravel(), problem, x, lbx, ubx, bounds)
+        objective = -float(f.item())
+        violation = _violation(g, problem, x, lbx, ubx, bounds)
         if np.any((x < lbx) | (x > ubx)):
             # fatrop relaxes its bounds by a hair: turns just beyond the limit are clipped to
             # it and the states re-rolled, so the turn limit holds exactly.

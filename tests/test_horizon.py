@@ -112,39 +112,13 @@ def test_injected_solver_failure_falls_back_to_the_myopic_step(solver, options, 
     np.testing.assert_allclose(np.linalg.norm(np.diff(r.positions, axis=0), axis=-1), scenario.step_length, rtol=1e-9)
 
 
-def test_a_failed_fatrop_solve_is_retried_on_relaxed_bounds():
+def test_a_failed_fatrop_solve_is_rescued_by_ipopt():
     scenario = _two_close_teams()
     P, H, S, sensors = _state(scenario)
     plan = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0}).plan(P, H, S, sensors)
-    # no iteration at all: the retry keeps the feasible start (no worse than itself), certified
-    assert plan.success and not plan.fallback and plan.solver == "fatrop"
-    assert plan.status == "MaxIterExceeded (infeasible point); relaxed: MaxIterExceeded (feasible, accepted)"
-
-
-def test_a_failed_relaxed_retry_is_rescued_by_ipopt_then_by_the_start(monkeypatch):
-    scenario = _two_close_teams()
-    P, H, S, sensors = _state(scenario)
-    planner = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0})
-    form = planner._form
-    solve = form.solve
-
-    def failing(problem, x0, lam_x0, lam_g0, p, relax=False):
-        out = solve(problem, x0, lam_x0, lam_g0, p, relax=relax)
-        if relax:
-            out.accepted, out.status = False, "forced failure"
-        return out
-
-    monkeypatch.setattr(form, "solve", failing)
-    plan = planner.plan(P, H, S, sensors)
     assert plan.success and not plan.fallback and plan.solver == "ipopt"
-    assert plan.status == "MaxIterExceeded (infeasible point); relaxed: forced failure; ipopt: Solve_Succeeded"
-    # IPOPT failing too: the start itself is flown (it meets the bounds relaxed to it)
-    planner = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0}, ipopt_options={"max_iter": 0})
-    solve = planner._form.solve
-    monkeypatch.setattr(planner._form, "solve", failing)
-    plan = planner.plan(P, H, S, sensors)
-    assert plan.success and not plan.fallback and plan.solver == "fatrop"
-    assert plan.status.startswith("MaxIterExceeded (infeasible point); relaxed: forced failure; ipopt: Maximum_Iterations_Exceeded") and plan.status.endswith("; start kept")
+    # no zone, area or hard circle: nothing for the relaxed retry to relax, IPOPT rescues
+    assert plan.status == "MaxIterExceeded (infeasible point); ipopt: Solve_Succeeded"
 
 
 def test_horizon_result_fields(horizon_run):

@@ -14,6 +14,7 @@ from planner.steering import stagewise_nlp as sw
 from planner.steering.horizon_nlp import node_states, pack, step_headings
 from planner.steering.kinematics import wrap_angle
 from planner.steering.safety import turn_centres
+from planner.steering.stagewise_bounds import relaxed_bounds
 from planner.steering.stagewise_nlp import build_stagewise
 
 from conftest import load
@@ -357,25 +358,31 @@ def test_bad_arguments(fig1a):
 
 
 def test_a_relaxed_retry_is_no_worse_than_its_start():
-    """A start that cuts through the keep-out circle: the relaxed bounds hold the start (inside the
-    solver's bounds, every other row untouched), and the relaxed solve returns a plan that violates
-    no row more than the start did, with an objective no lower."""
-    scenario = close_scenario(("SC", "SC", "AOA"), distance=6000.0)
-    P, H, S, sensors = _start(scenario)
+    """A start that cuts through a no-fly zone: the relaxed bounds move only the zone's (smooth)
+    rows, to hold the start inside the solver's bounds; the relaxed solve returns a plan that
+    violates no row more than the start did, with an objective no lower; the start itself meets
+    the relaxed bounds (the plan of last resort)."""
+    base = close_scenario(("SC", "SC", "AOA"), distance=7000.0)
+    P, H, S, sensors = _start(base)
     H = np.arctan2(-P[:, 1], -P[:, 0])  # every UAV heads straight at the emitter
-    planner = RecedingHorizonPlanner(scenario, horizon=12)
+    ahead = 0.95 * P[0]  # 350 m ahead of UAV 1, on its way in
+    zone = NoFlyZone(ahead + np.array([[-200.0, -200.0], [200.0, -200.0], [200.0, 200.0], [-200.0, 200.0]]), name="box")
+    scenario = replace(base, no_fly_zones=(zone,))
+    planner = RecedingHorizonPlanner(scenario, horizon=10)
     planner.plan(P, H, S, sensors)
     problem = planner._previous_problem
     p = planner._parameters(P, H, S, np.zeros((1, 2, 2)))
-    x0 = problem.roll(np.zeros((3, problem.horizon)), p)  # straight on: the later nodes cross the circle
+    x0 = problem.roll(np.zeros((3, problem.horizon)), p)  # straight on: the later nodes cross the zone
     g0 = np.array(problem.constraints(x0, p)).ravel()
     ineq = ~np.array(problem.equality)
     short = problem.row_scale * np.maximum(problem.lbg - g0, g0 - problem.ubg)
-    assert short[ineq].max() > 0.05  # the start violates rows
+    smooth = np.zeros(problem.n_g, dtype=bool)
+    smooth[problem.smooth_rows] = True
+    assert short[smooth].max() > 0.05 and short[ineq & ~smooth].max() <= 0  # only the zone's rows are violated
 
-    (lbg, ubg), (slbg, subg), relaxed = problem.relaxed_bounds(x0, p, sw.BACKOFF)
+    (lbg, ubg), (slbg, subg), relaxed = relaxed_bounds(problem, x0, p, sw.BACKOFF)
     changed = (lbg != problem.lbg) | (ubg != problem.ubg)
-    assert relaxed == int(changed.sum()) > 0 and not np.any(changed & ~ineq)
+    assert relaxed == int(changed.sum()) > 0 and not np.any(changed & ~smooth)
     assert np.all(g0[ineq] > slbg[ineq]) and np.all(g0[ineq] < subg[ineq])
     assert np.all(lbg <= problem.lbg) and np.all(ubg >= problem.ubg)
 
@@ -383,11 +390,13 @@ def test_a_relaxed_retry_is_no_worse_than_its_start():
     assert sol.accepted
     g = np.array(problem.constraints(sol.x, p)).ravel()
     worse = problem.row_scale * (np.maximum(problem.lbg - g, g - problem.ubg) - np.maximum(short / problem.row_scale, 0))
-    assert worse[ineq].max() <= sw.FEASIBILITY_TOL
+    # no worse than the start (a relaxed row by at most the 2 backoff it was moved beyond it)
+    assert worse[ineq & ~smooth].max() <= sw.FEASIBILITY_TOL
+    assert np.all(worse[smooth] <= problem.row_scale[smooth] * 2 * sw.BACKOFF + sw.FEASIBILITY_TOL)
     assert np.abs(g[~ineq] - problem.lbg[~ineq]).max() <= sw.FEASIBILITY_TOL  # the dynamics hold
     assert sol.objective >= sol.initial_objective - 1e-9
-    # its worst violation of the true bounds is no more than the start's
-    assert problem.violation(sol.x, p) <= short[ineq].max() + sw.FEASIBILITY_TOL
+    kept = planner._form.start_plan(problem, x0, p, sol, sol.initial_objective)
+    assert kept.accepted and kept.status.endswith("; start kept") and np.array_equal(kept.x, x0)
 
 
 def test_horizon_plans_on_where_the_myopic_step_slides_along_a_zone():

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
-from .horizon_forms import LiftedForm, StagewiseForm
+from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings
@@ -173,13 +173,13 @@ class RecedingHorizonPlanner:
         changes). Default ``"all"`` for fatrop, ``"adaptive"`` for IPOPT.
     rescue : bool
         fatrop only: a solve that fails is retried from the same start, first by fatrop on
-        the bounds relaxed to the start (every row the start violates asked to be no worse;
-        status ``"<fatrop's>; relaxed: <fatrop's>"``), then by IPOPT on the lifted NLP, and if
-        both fail the start itself is the plan; only then, or where the first step does not
-        certify, the step falls back to the myopic step. fatrop has no feasibility
-        restoration: a shifted start that a conservative row rejects (a UAV the myopic step
-        left against a zone) would otherwise fall back on every step (plans say which solver
-        gave them, ``solver``).
+        the bounds relaxed to the start (the smooth zone, area and hard-circle rows it
+        violates asked to be no worse; status ``"<fatrop's>; relaxed: <fatrop's>"``), then by
+        IPOPT on the lifted NLP, and if both fail the start itself is the plan where it meets
+        the relaxed bounds; only then, or where the first step does not certify, the step
+        falls back to the myopic step. fatrop has no feasibility restoration: a shifted start
+        that a conservative smooth row rejects (a UAV the myopic step left against a zone)
+        would otherwise fall back step after step (plans say which solver gave them, ``solver``).
     """
 
     def __init__(
@@ -472,19 +472,21 @@ class RecedingHorizonPlanner:
     def _rescued(self, out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p):
         """A failed fatrop solve retried from the same start: by fatrop on bounds relaxed to the start, then by IPOPT.
 
-        The relaxed retry (:meth:`StagewiseForm.solve` with ``relax``) asks no row to be better
-        than the start has it; if it accepts nothing, IPOPT (with its feasibility restoration)
+        The relaxed retry (:meth:`StagewiseForm.solve` with ``relax``) asks no smooth geometry
+        row (zones, area, hard circles) to be better than the start has it, and runs only where
+        the start violates one; if it accepts nothing, IPOPT (with its feasibility restoration)
         solves the lifted NLP; if that fails too, the start itself is the plan (it meets the
         relaxed bounds, :meth:`StagewiseForm.start_plan`). Returns ``(solution, form, problem,
         solver)``: the rescue's solution (its status, iterations and solver time include
         fatrop's), and the form, problem and solver name of the plan.
         """
         relaxed = form.solve(problem, x0, None, None, p, relax=True)
-        relaxed.status, relaxed.iterations, relaxed.solver_time = (f"{out.status}; relaxed: {relaxed.status}", relaxed.iterations + out.iterations,
-                                                                   relaxed.solver_time + out.solver_time)
-        if relaxed.accepted:
-            return relaxed, form, problem, self.solver
-        out = relaxed
+        if relaxed.status != NOTHING_TO_RELAX:
+            relaxed.status, relaxed.iterations, relaxed.solver_time = (f"{out.status}; relaxed: {relaxed.status}", relaxed.iterations + out.iterations,
+                                                                       relaxed.solver_time + out.solver_time)
+            if relaxed.accepted:
+                return relaxed, form, problem, self.solver
+            out = relaxed
         lifted = self._rescue.problem(tuple(team_sensors), constraints)
         rescued = self._rescue.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
         log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)

@@ -25,7 +25,12 @@ import numpy as np
 
 from .horizon_nlp import _build, _within, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
 from .kinematics import wrap_angle
-from .stagewise_nlp import ACCEPTED, BACKOFF, FATROP_STATUS, FEASIBILITY_TOL, INEQUALITY_SCALE, SUBOPTIMAL, _violation, build_stagewise
+from .stagewise_bounds import relaxed_bounds, violation_of
+from .stagewise_nlp import ACCEPTED, BACKOFF, FATROP_STATUS, FEASIBILITY_TOL, INEQUALITY_SCALE, SUBOPTIMAL, build_stagewise
+
+
+NOTHING_TO_RELAX = "nothing to relax"
+"""The status of a relaxed retry whose start violates no smooth geometry row (no solve)."""
 
 
 @dataclass
@@ -151,17 +156,20 @@ class StagewiseForm:
         return (problem.roll(u0.T, p), *zeros)
 
     def solve(self, problem, x0, lam_x0, lam_g0, p, relax: bool = False) -> Solution:
-        """fatrop from ``x0``; with ``relax``, on the bounds relaxed to the start (:meth:`StagewiseNLP.relaxed_bounds`).
+        """fatrop from ``x0``; with ``relax``, on the bounds relaxed to the start (:func:`~planner.steering.stagewise_bounds.relaxed_bounds`).
 
-        A relaxed solve is a retry: the start meets its bounds, so a plan it accepts is no
-        worse than the start in every row and in the objective (and where it accepts none, the
-        start itself is such a plan: :meth:`start_plan`).
+        A relaxed solve is a retry: a plan it accepts is no worse than the start in every
+        relaxed row and in the objective (and where it accepts none, the start itself may be
+        such a plan: :meth:`start_plan`). Where the start violates no smooth geometry row there
+        is nothing to relax: no solve, not accepted.
         """
         solver = problem.solver_kernel("fatrop", self.options)
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)
-        bounds = None
+        bounds, moved = None, 0
         if relax:
-            bounds, (lbg, ubg), _ = problem.relaxed_bounds(x0, p, BACKOFF)
+            bounds, (lbg, ubg), moved = relaxed_bounds(problem, x0, p, BACKOFF)
+            if moved == 0:
+                return Solution(x0, np.zeros(problem.n_x), np.zeros(problem.n_g), NOTHING_TO_RELAX, 0, 0.0, -np.inf, -np.inf, False)
         else:
             lbg, ubg = problem.solver_bounds(BACKOFF)
         t1 = time.perf_counter()
@@ -172,7 +180,7 @@ class StagewiseForm:
         # solver's own flag tells them apart.
         status = FATROP_STATUS.get(int(stats.get("fatrop", {}).get("return_flag", 6)), "Unknown")
         objective = -float(f.item())
-        violation = _violation(g, problem, x, lbx, ubx, bounds)
+        violation = violation_of(g, problem, x, lbx, ubx, bounds)
         if np.any((x < lbx) | (x > ubx)):
             # fatrop relaxes its bounds by a hair: turns just beyond the limit are clipped to
             # it and the states re-rolled, so the turn limit holds exactly.
@@ -181,27 +189,27 @@ class StagewiseForm:
         if violation > FEASIBILITY_TOL:
             x = problem.polish(x, p)  # states re-rolled from the controls: the dynamics hold exactly
             f, g = problem.evaluate(x, p)
-            objective, violation = float(f), _violation(np.array(g).ravel(), problem, x, lbx, ubx, bounds)
+            objective, violation = float(f), violation_of(np.array(g).ravel(), problem, x, lbx, ubx, bounds)
         initial_objective = problem.objective_value(x0, p, "fatrop")
         feasible = violation <= FEASIBILITY_TOL and np.isfinite(objective)
         # The start's violation, evaluated only where a decision needs it (most solves end
         # converged and better than their start).
         start = {}
 
-        def start_violation() -> float:
+        def startviolation_of() -> float:
             if "v" not in start:
                 start["v"] = problem.violation(x0, p, lbx, ubx, bounds)
             return start["v"]
 
         accepted = status in ACCEPTED and feasible
-        if not accepted and status in SUBOPTIMAL and feasible and (start_violation() > FEASIBILITY_TOL or objective >= initial_objective):
+        if not accepted and status in SUBOPTIMAL and feasible and (startviolation_of() > FEASIBILITY_TOL or objective >= initial_objective):
             # Not converged, but a feasible plan no worse than a feasible start: better than the
             # myopic fallback.
             accepted = True
             status = f"{status} (feasible, accepted)"
         if not accepted and not feasible:
             status = f"{status} (infeasible point)"
-        if accepted and np.isfinite(initial_objective) and objective < initial_objective and start_violation() <= FEASIBILITY_TOL:
+        if accepted and np.isfinite(initial_objective) and objective < initial_objective and startviolation_of() <= FEASIBILITY_TOL:
             x, objective = x0, initial_objective
             status = f"{status} (start kept)"
         return Solution(x, np.zeros(problem.n_x), np.zeros(problem.n_g), status, int(stats.get("iter_count", 0)), solver_time,
@@ -210,12 +218,12 @@ class StagewiseForm:
     def start_plan(self, problem, x0, p, failed: Solution, objective: float) -> Solution:
         """The start ``x0`` (objective ``objective``) as the plan, after the solves of ``failed`` accepted nothing.
 
-        The start meets the bounds relaxed to it (:meth:`StagewiseNLP.relaxed_bounds`) by
+        The start meets the bounds relaxed to it (:func:`~planner.steering.stagewise_bounds.relaxed_bounds`) by
         construction, unless it is not finite: accepted then, its first step is certified as
         any plan's. ``failed`` gives the status, iterations and solver time so far.
         """
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)
-        bounds, _, _ = problem.relaxed_bounds(x0, p, BACKOFF)
+        bounds, _, _ = relaxed_bounds(problem, x0, p, BACKOFF)
         ok = np.isfinite(objective) and problem.violation(x0, p, lbx, ubx, bounds) <= FEASIBILITY_TOL
         return Solution(x0, np.zeros(problem.n_x), np.zeros(problem.n_g), f"{failed.status}; start kept", failed.iterations,
                         failed.solver_time, objective, objective, bool(ok), jit=problem.jit_used("fatrop"))

@@ -76,6 +76,7 @@ from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflatio
 from .jit import compiled_nlp
 from .nlp_geometry import geometry_rows
 from .nlp_parameters import Rows, parameter_symbols
+from .stagewise_bounds import violation_of
 
 log = logging.getLogger(__name__)
 
@@ -155,6 +156,9 @@ class StagewiseNLP:
         ``U``, ``N``, ``H`` and the state size ``3U + 3N``.
     control_index, state_index : (H, U) and (H, 3U+3N) int ndarrays
         Positions of ``u_k`` and ``s_{k+1}`` in ``x``.
+    smooth_rows : ndarray of int
+        Rows of the no-fly zones, the operating area and the hard circles (nodes and escape
+        circles): conservative smooth forms, the only rows :func:`~planner.steering.stagewise_bounds.relaxed_bounds` moves.
     dyn_rows, path_rows : list of ndarray
         Rows of ``g`` of the dynamics ``s_{k+1} - F_k`` (k = 0..H-1) and of the path
         constraints at node ``j`` (j = 1..H).
@@ -192,6 +196,7 @@ class StagewiseNLP:
     state_index: np.ndarray
     dyn_rows: list
     path_rows: list
+    smooth_rows: np.ndarray
     structure: dict
     jit_requested: bool
     build_time: float
@@ -344,27 +349,7 @@ class StagewiseNLP:
 
     def violation(self, x, p, lbx=None, ubx=None, bounds=None) -> float:
         """Largest violation of the true bounds (or of ``bounds``, ``(lbg, ubg)``) at ``x``, in the units of ``_build``'s rows."""
-        return _violation(np.array(self.constraints(x, p)).ravel(), self, x, lbx, ubx, bounds)
-
-    def relaxed_bounds(self, x0, p, backoff: float) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], int]:
-        """Bounds the start ``x0`` meets: ``((lbg, ubg), (solver_lbg, solver_ubg), relaxed)``.
-
-        Every inequality that ``x0`` meets with less than ``2 backoff`` to spare is moved to
-        ``2 backoff`` beyond ``x0`` (then the solver's bounds, tightened by ``backoff``, hold it
-        inside); the others, and the dynamics, keep their bounds. ``relaxed``: rows moved.
-        """
-        g0 = np.array(self.constraints(x0, p)).ravel()
-        lbg, ubg = self.lbg.copy(), self.ubg.copy()
-        ineq = ~np.array(self.equality)
-        margin = 2.0 * backoff
-        low = ineq & np.isfinite(lbg) & (g0 < lbg + margin)
-        high = ineq & np.isfinite(ubg) & (g0 > ubg - margin)
-        lbg[low] = np.minimum(lbg[low], g0[low] - margin)
-        ubg[high] = np.maximum(ubg[high], g0[high] + margin)
-        solver_lbg, solver_ubg = lbg.copy(), ubg.copy()
-        solver_lbg[ineq & np.isfinite(lbg)] += backoff
-        solver_ubg[ineq & np.isfinite(ubg)] -= backoff
-        return (lbg, ubg), (solver_lbg, solver_ubg), int(np.count_nonzero(low | high))
+        return violation_of(np.array(self.constraints(x, p)).ravel(), self, x, lbx, ubx, bounds)
 
 
 @lru_cache(maxsize=32)
@@ -443,7 +428,7 @@ def build_stagewise(
     state0 = dynamics.state0()
 
     rows_of = _PathRows(sym, dynamics, S, team_of, keep_uavs, sep_pairs, escape_pairs, inflation, counts, nofly_smoothing)
-    collected, dyn_rows, path_rows = rows_of.collect(state0, u, s, inequality_scale, control_scale)
+    collected, dyn_rows, path_rows, smooth_rows = rows_of.collect(state0, u, s, inequality_scale, control_scale)
     objective, finals = _stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N)
 
     x = ca.vertcat(*[ca.vertcat(u[k], s[k]) for k in range(H)])
@@ -477,6 +462,7 @@ def build_stagewise(
         state_index=state_index,
         dyn_rows=dyn_rows,
         path_rows=path_rows,
+        smooth_rows=smooth_rows,
         structure=structure,
         jit_requested=bool(jit),
         build_time=0.0,
@@ -540,29 +526,38 @@ class _PathRows:
         self.inflation, self.counts, self.nofly_smoothing = inflation, counts, nofly_smoothing
 
     def path(self, j, state) -> list:
-        """Path constraints at node j + 1 (0-based j): list of (expr, lo, hi)."""
-        sym, S = self.sym, self.S
+        """Path constraints at node j + 1 (0-based j): list of (expr, lo, hi, smooth); ``smooth``: a conservative smooth row of the geometry."""
+        sym, S, c = self.sym, self.S, self.counts
         X, Y, PSI, _ = self.dynamics.split(state)
-        out = [(block, 1.0, np.inf) for block in _clearances(X, Y, S, sym.radii, self.team_of, self.keep_uavs, self.sep_pairs, sym.min_sep)]
-        out.extend(geometry_rows(X, Y, self.inflation[j], sym.geometry, self.counts, self.nofly_smoothing))
+        out = [(block, 1.0, np.inf, False) for block in _clearances(X, Y, S, sym.radii, self.team_of, self.keep_uavs, self.sep_pairs, sym.min_sep)]
+        out.extend((*row, True) for row in geometry_rows(X, Y, self.inflation[j], sym.geometry, c, self.nofly_smoothing))
         if j == 0:  # node 1 keeps its escape circles: the executed step is certifiable
-            out.extend(sym.escape_rows(X, Y, PSI, S, self.team_of, self.keep_uavs, self.escape_pairs, self.counts))
+            escape = sym.escape_rows(X, Y, PSI, S, self.team_of, self.keep_uavs, self.escape_pairs, c)
+            n_geometry = bool(c["n_circles"]) + bool(c["n_nofly"] and c["nofly_edges"]) + bool(c["n_area"] and c["area_edges"])  # its last rows
+            out.extend((*row, i >= len(escape) - n_geometry) for i, row in enumerate(escape))
         return out
 
     def collect(self, state0, u, s, inequality_scale: float, control_scale: float) -> tuple:
         """``(rows, dyn_rows, path_rows)``: the rows of controls ``u`` and node states ``s``, and each node's row indices."""
         collected = Rows(inequality_scale)
-        dyn_rows, path_rows = [], []
+        dyn_rows, path_rows, smooth = [], [], []
         H = len(s)
         for k in range(H):
             prev = state0 if k == 0 else self.dynamics.split(s[k - 1])
             dyn_rows.append(collected.add(s[k] - self.dynamics(k, prev, control_scale * u[k]), 0.0, 0.0, True))
             if k >= 1:
-                idx = [collected.add(e, lo, hi, False) for e, lo, hi in self.path(k - 1, s[k - 1])]
-                path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
-        idx = [collected.add(e, lo, hi, False) for e, lo, hi in self.path(H - 1, s[H - 1])]
-        path_rows.append(np.concatenate(idx) if idx else np.zeros(0, dtype=int))
-        return collected, dyn_rows, path_rows
+                path_rows.append(self._add_path(collected, k - 1, s[k - 1], smooth))
+        path_rows.append(self._add_path(collected, H - 1, s[H - 1], smooth))
+        return collected, dyn_rows, path_rows, np.array(smooth, dtype=int)
+
+    def _add_path(self, collected, j, state, smooth: list) -> np.ndarray:
+        """Add node j + 1's path rows to ``collected``; their indices (those of smooth rows appended to ``smooth``)."""
+        idx = []
+        for e, lo, hi, is_smooth in self.path(j, state):
+            idx.append(collected.add(e, lo, hi, False))
+            if is_smooth:
+                smooth.extend(idx[-1].tolist())
+        return np.concatenate(idx) if idx else np.zeros(0, dtype=int)
 
 
 def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int) -> tuple:
@@ -603,15 +598,3 @@ def _read_only(*arrays) -> tuple[np.ndarray, ...]:
     for a in arrays:
         a.setflags(write=False)
     return arrays
-
-
-def _violation(g, nlp: StagewiseNLP, x, lbx=None, ubx=None, bounds=None) -> float:
-    """Largest bound violation of ``g`` (unscaled rows; of ``bounds = (lbg, ubg)`` if given, else the NLP's) and of ``x``; inf where not finite."""
-    x = np.asarray(x, dtype=float).ravel()
-    if not (np.all(np.isfinite(g)) and np.all(np.isfinite(x))):
-        return np.inf
-    lbg, ubg = (nlp.lbg, nlp.ubg) if bounds is None else bounds
-    worst = float(np.max(nlp.row_scale * np.maximum(lbg - g, g - ubg), initial=0.0))
-    if lbx is not None:
-        worst = max(worst, float(np.max(np.maximum(lbx - x, x - ubx), initial=0.0)))
-    return worst

@@ -7,8 +7,7 @@ recorded before the closed loop was split into stages (issue 10), with the soft 
 (no safety layer); the test replays them in paper mode (``min_separation = 0``, no zones).
 The horizon runs were re-recorded when the horizon planner changed by design (issue 12: the
 stage-wise NLP solved by fatrop, node 1's escape circles, the keep-out rows relaxed to what
-the loiter circles keep; again for the retry on bounds relaxed to the start, which changed
-``fig1a_near_circles``): ``python tests/data/golden/record.py --horizon`` re-records them
+the loiter circles keep): ``python tests/data/golden/record.py --horizon`` re-records them
 alone.
 """
 

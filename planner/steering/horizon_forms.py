@@ -196,20 +196,20 @@ class StagewiseForm:
         # converged and better than their start).
         start = {}
 
-        def startviolation_of() -> float:
+        def start_violation() -> float:
             if "v" not in start:
                 start["v"] = problem.violation(x0, p, lbx, ubx, bounds)
             return start["v"]
 
         accepted = status in ACCEPTED and feasible
-        if not accepted and status in SUBOPTIMAL and feasible and (startviolation_of() > FEASIBILITY_TOL or objective >= initial_objective):
+        if not accepted and status in SUBOPTIMAL and feasible and (start_violation() > FEASIBILITY_TOL or objective >= initial_objective):
             # Not converged, but a feasible plan no worse than a feasible start: better than the
             # myopic fallback.
             accepted = True
             status = f"{status} (feasible, accepted)"
         if not accepted and not feasible:
             status = f"{status} (infeasible point)"
-        if accepted and np.isfinite(initial_objective) and objective < initial_objective and startviolation_of() <= FEASIBILITY_TOL:
+        if accepted and np.isfinite(initial_objective) and objective < initial_objective and start_violation() <= FEASIBILITY_TOL:
             x, objective = x0, initial_objective
             status = f"{status} (start kept)"
         return Solution(x, np.zeros(problem.n_x), np.zeros(problem.n_g), status, int(stats.get("iter_count", 0)), solver_time,

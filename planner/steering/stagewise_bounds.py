@@ -21,18 +21,23 @@ def relaxed_bounds(nlp, x0, p, backoff: float) -> tuple[tuple[np.ndarray, np.nda
     """
     g0 = np.array(nlp.constraints(x0, p)).ravel()
     lbg, ubg = nlp.lbg.copy(), nlp.ubg.copy()
-    ineq = np.zeros(nlp.n_g, dtype=bool)
-    ineq[nlp.smooth_rows] = True
+    smooth = np.zeros(nlp.n_g, dtype=bool)
+    smooth[nlp.smooth_rows] = True
     margin = 2.0 * backoff
-    low = ineq & np.isfinite(lbg) & (g0 < lbg + margin)
-    high = ineq & np.isfinite(ubg) & (g0 > ubg - margin)
+    low = smooth & np.isfinite(lbg) & (g0 < lbg + margin)
+    high = smooth & np.isfinite(ubg) & (g0 > ubg - margin)
     lbg[low] = np.minimum(lbg[low], g0[low] - margin)
     ubg[high] = np.maximum(ubg[high], g0[high] + margin)
-    ineq = ~np.array(nlp.equality)
-    solver_lbg, solver_ubg = lbg.copy(), ubg.copy()
-    solver_lbg[ineq & np.isfinite(lbg)] += backoff
-    solver_ubg[ineq & np.isfinite(ubg)] -= backoff
-    return (lbg, ubg), (solver_lbg, solver_ubg), int(np.count_nonzero(low | high))
+    return (lbg, ubg), tightened(lbg, ubg, nlp.equality, backoff), int(np.count_nonzero(low | high))
+
+
+def tightened(lbg, ubg, equality, backoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """Copies of ``(lbg, ubg)`` with every finite inequality bound moved ``backoff`` inwards (scaled rows)."""
+    lbg, ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
+    ineq = ~np.array(equality)
+    lbg[ineq & np.isfinite(lbg)] += backoff
+    ubg[ineq & np.isfinite(ubg)] -= backoff
+    return lbg, ubg
 
 
 def violation_of(g, nlp, x, lbx=None, ubx=None, bounds=None) -> float:

@@ -76,7 +76,7 @@ from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflatio
 from .jit import compiled_nlp
 from .nlp_geometry import geometry_rows
 from .nlp_parameters import Rows, parameter_symbols
-from .stagewise_bounds import violation_of
+from .stagewise_bounds import tightened, violation_of
 
 log = logging.getLogger(__name__)
 
@@ -337,15 +337,8 @@ class StagewiseNLP:
         """
         key = ("solver_bounds", float(backoff))
         if key not in self.memo:
-            self.memo[key] = _read_only(*self._solver_bounds(backoff))
+            self.memo[key] = _read_only(*tightened(self.lbg, self.ubg, self.equality, backoff))
         return self.memo[key]
-
-    def _solver_bounds(self, backoff: float) -> tuple[np.ndarray, np.ndarray]:
-        lbg, ubg = self.lbg.copy(), self.ubg.copy()
-        ineq = ~np.array(self.equality)
-        lbg[ineq & np.isfinite(lbg)] += backoff
-        ubg[ineq & np.isfinite(ubg)] -= backoff
-        return lbg, ubg
 
     def violation(self, x, p, lbx=None, ubx=None, bounds=None) -> float:
         """Largest violation of the true bounds (or of ``bounds``, ``(lbg, ubg)``) at ``x``, in the units of ``_build``'s rows."""

@@ -19,6 +19,7 @@ from planner.steering.stagewise_nlp import build_stagewise
 
 from conftest import load
 from helpers import close_scenario
+from safety_oracles import check_run
 
 
 def _start(scenario):
@@ -409,3 +410,4 @@ def test_horizon_plans_on_where_the_myopic_step_slides_along_a_zone():
     assert int(r.fallback[480:].sum()) <= 2
     assert any("relaxed:" in s for s in r.solver_status[480:])
     assert not r.unsafe.any()
+    check_run(r, scenario)  # independent of the safety layer: the executed chords from the saved positions

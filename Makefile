@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# the suite runs on this many processes (pytest-xdist; 0 runs it in this one)
+TEST_WORKERS ?= 2
 
 .PHONY: test demo install clean bench
 
@@ -15,7 +17,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
-	MPLBACKEND=Agg $(PY) -m pytest
+	MPLBACKEND=Agg $(PY) -m pytest -n $(TEST_WORKERS) --dist worksteal
 
 demo: $(STAMP)
 	MPLBACKEND=Agg $(VENV)/bin/uavplan demo --out out

@@ -411,3 +411,42 @@ def test_horizon_plans_on_where_the_myopic_step_slides_along_a_zone():
     assert any("relaxed:" in s for s in r.solver_status[480:])
     assert not r.unsafe.any()
     check_run(r, scenario)  # independent of the safety layer: the executed chords from the saved positions
+
+
+
+def test_row_weights_move_the_multipliers_not_the_solution(fig1a_state):
+    """Rows weighted by any positive weights (here random, up to 1e3): the same plan, the same (unweighted)
+    multipliers, and those satisfy the stationarity of the unweighted Lagrangian."""
+    import casadi as ca
+
+    from planner.steering.row_weights import WEIGHT_RANGE, row_weights
+
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    P, H, S, ts, priors = check_plan_inputs(planner.layout, P, H, S, sensors, priors)
+    planner._team_sensors_now = ts
+    problem, form = planner.problem(ts), planner._form
+    p = planner._parameters(P, H, S, priors)
+    x0 = form.start(problem, P, H, S, ts, p, warm=False)[0]
+    plain = form.solve(problem, x0, None, None, p)
+    lam0 = np.random.default_rng(3).uniform(0.0, 1e3, problem.n_g)  # as previous multipliers
+    weights = row_weights(lam0, problem.equality)
+    weighted = form.solve(problem, x0, None, lam0, p)
+    assert plain.accepted and weighted.accepted and weights.max() > 900.0
+    assert weighted.objective == pytest.approx(plain.objective, abs=1e-4)
+    np.testing.assert_allclose(problem.controls_of(weighted.x), problem.controls_of(plain.x), atol=1e-4)
+    big = np.abs(plain.lam_g) > 1e-2 * np.abs(plain.lam_g).max()
+    np.testing.assert_allclose(weighted.lam_g[big], plain.lam_g[big], rtol=0.05)
+    # stationarity of the unweighted Lagrangian in the states (free variables): grad f + J^T lam = 0
+    x, pp = problem.nlp["x"], problem.nlp["p"]
+    grad = ca.Function("grad", [x, pp], [ca.gradient(problem.nlp["f"], x), ca.jacobian(problem.nlp["g"], x)])
+    gf, jac = (np.array(v) for v in grad(weighted.x, p))
+    states = problem.state_index.ravel()
+    residual = (gf.ravel() + jac.T @ weighted.lam_g)[states]
+    assert np.abs(residual).max() < 1e-3 * np.abs(gf.ravel()[states]).max()
+    wrong = (gf.ravel() + jac.T @ (weighted.lam_g / weights))[states]  # weighted multipliers, not converted back
+    assert np.abs(wrong).max() > 10 * np.abs(residual).max()
+    # the weights themselves: |lambda| clipped, equalities and missing multipliers at 1
+    np.testing.assert_array_equal(row_weights(None, problem.equality), np.ones(problem.n_g))
+    lam = np.array([0.0, -5.0, 2e4, np.nan, 0.3])
+    np.testing.assert_array_equal(row_weights(lam, [False, False, False, False, True]), [1.0, 5.0, WEIGHT_RANGE[1], 1.0, 1.0])

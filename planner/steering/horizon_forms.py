@@ -7,7 +7,8 @@
 * :class:`StagewiseForm` (``solver="fatrop"``): the stage-wise NLP
   (:mod:`planner.steering.stagewise_nlp`) whose structure fatrop detects and solves by a
   Riccati recursion. fatrop takes a primal warm start only (CasADi's interface ignores
-  ``lam_x0`` / ``lam_g0``), so the shifted plan is re-rolled through the exact dynamics; a
+  ``lam_x0`` / ``lam_g0``), so the shifted plan is re-rolled through the exact dynamics and
+  the previous multipliers enter as row weights (:mod:`planner.steering.row_weights`); a
   solve that stopped early at a feasible point no worse than a feasible start is used.
 
 Both offer ``problem(team_sensors, constraints)``, ``start(...) -> (x0, lam_x0, lam_g0,
@@ -25,6 +26,7 @@ import numpy as np
 
 from .horizon_nlp import _build, _within, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
 from .kinematics import wrap_angle
+from .row_weights import row_weights
 from .stagewise_bounds import relaxed_bounds, violation_of
 from .stagewise_nlp import ACCEPTED, BACKOFF, FATROP_STATUS, FEASIBILITY_TOL, INEQUALITY_SCALE, SUBOPTIMAL, build_stagewise
 
@@ -153,7 +155,10 @@ class StagewiseForm:
         # then roll the states out through the exact dynamics (a dynamically feasible start).
         limit = np.array(pl.blocks, dtype=float)[:, None] * lay.max_turn
         u0 = np.clip(np.diff(np.concatenate([headings[None], node_psi]), axis=0), -limit, limit)
-        return (problem.roll(u0.T, p), *zeros)
+        # The previous solve's multipliers weight the rows (row_weights): node by node, unshifted
+        # (measured: as good as shifting them along the nodes), where the nodes are the same.
+        same = pl._form_of_previous is self and pl._previous_problem is problem and pl._previous_blocks == pl.blocks
+        return problem.roll(u0.T, p), zeros[0], pl._previous[3] if same else zeros[1]
 
     def solve(self, problem, x0, lam_x0, lam_g0, p, relax: bool = False) -> Solution:
         """fatrop from ``x0``; with ``relax``, on the bounds relaxed to the start (:func:`~planner.steering.stagewise_bounds.relaxed_bounds`).
@@ -164,6 +169,7 @@ class StagewiseForm:
         is nothing to relax: no solve, not accepted.
         """
         solver = problem.solver_kernel("fatrop", self.options)
+        weights = row_weights(lam_g0, problem.equality)
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)
         bounds, moved = None, 0
         if relax:
@@ -173,8 +179,9 @@ class StagewiseForm:
         else:
             lbg, ubg = problem.solver_bounds(BACKOFF)
         t1 = time.perf_counter()
-        x, f, g, *_ = solver(x0, p, lbx, ubx, lbg, ubg)
+        x, f, g, _, lam_g, _ = solver(x0, np.concatenate([p, weights]), lbx, ubx, lbg * weights, ubg * weights)
         solver_time = time.perf_counter() - t1
+        g, lam_g = g / weights, lam_g * weights  # the unweighted rows and their multipliers
         stats = solver.stats()
         # The C interface returns 1 for both an acceptable point and the iteration limit; the
         # solver's own flag tells them apart.
@@ -212,7 +219,7 @@ class StagewiseForm:
         if accepted and np.isfinite(initial_objective) and objective < initial_objective and start_violation() <= FEASIBILITY_TOL:
             x, objective = x0, initial_objective
             status = f"{status} (start kept)"
-        return Solution(x, np.zeros(problem.n_x), np.zeros(problem.n_g), status, int(stats.get("iter_count", 0)), solver_time,
+        return Solution(x, np.zeros(problem.n_x), lam_g, status, int(stats.get("iter_count", 0)), solver_time,
                         objective, initial_objective, accepted, jit=problem.jit_used("fatrop"))
 
     def start_plan(self, problem, x0, p, failed: Solution, objective: float) -> Solution:

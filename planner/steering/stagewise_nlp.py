@@ -76,6 +76,7 @@ from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflatio
 from .jit import compiled_nlp
 from .nlp_geometry import geometry_rows
 from .nlp_parameters import Rows, parameter_symbols
+from .row_weights import weighted_nlp
 from .stagewise_bounds import tightened, violation_of
 
 log = logging.getLogger(__name__)
@@ -93,6 +94,9 @@ STAGEWISE_IPOPT = {**DEFAULT_IPOPT, "mu_strategy": "adaptive"}
 # zero initial equality multipliers (lam_max ~ 0: fatrop's least-squares estimate is reset)
 # beat the least-squares estimate on the circles (-30 % iterations, +0..1 on the approach);
 # constr_viol_tol 1e-6 with BACKOFF keeps returned points within 1e-6 of the true bounds.
+# Previous multipliers enter as row weights (row_weights.py). With them, fig1a 3000 steps (total
+# iterations; these: 23 099): mu_init 1e-6 43 360, 1e-4 32 524, lam_max 1e3 47 780, bound_push
+# 1e-2 24 533. tiny_step_tol (replayed calls): <= 1e-4 the same iterations, 1e-3+ 1.6-2.3x.
 # fatrop has no wall-time limit: max_iter bounds a call (about 1 ms per iteration with JIT).
 STAGEWISE_FATROP = {
     "tol": 1e-4,
@@ -240,7 +244,9 @@ class StagewiseNLP:
         """The ``"fatrop"`` or ``"ipopt"`` solver of this NLP (created on first use, then cached).
 
         ``options`` override :data:`STAGEWISE_FATROP` / :data:`STAGEWISE_IPOPT`; each distinct
-        set of options is its own cached solver.
+        set of options is its own cached solver. fatrop solves the rows weighted
+        (:func:`~planner.steering.row_weights.weighted_nlp`): its ``p`` is this NLP's ``p``
+        followed by ``n_g`` row weights.
         """
         if name not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
@@ -255,11 +261,11 @@ class StagewiseNLP:
                 opts.update({"structure_detection": "auto", "fatrop": merged, "expand": True})
             else:
                 opts.update({"ipopt": merged})
-            source = self.nlp
+            source = weighted_nlp(self.nlp) if name == "fatrop" else self.nlp
             if self.jit_requested:
                 if name not in self.jit_libraries:
                     tag = hashlib.sha256(repr(self.structure).encode()).hexdigest()[:10]
-                    self.jit_libraries[name] = compiled_nlp(self.nlp, f"horizon_stagewise_{tag}_{name}", name, opts)
+                    self.jit_libraries[name] = compiled_nlp(source, f"horizon_stagewise_{tag}_{name}", name, opts)
                 if self.jit_libraries[name] is not None:
                     source = self.jit_libraries[name]
                     opts.pop("expand", None)
@@ -293,6 +299,7 @@ class StagewiseNLP:
             f = self.solvers.get(("external", lib))
             if f is None:
                 f = self.solvers[("external", lib)] = ca.external("nlp_f", lib)
+            p = np.concatenate([p, np.ones(self.n_g)]) if solver == "fatrop" else p  # unit row weights: f does not depend on them
             return -float(self._kernel(("external", lib), f)(x, p)[0].item())
         return float(self._kernel("objective", self.objective)(x, p)[0].item())
 

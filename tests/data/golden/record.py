@@ -7,8 +7,8 @@ recorded before the closed loop was split into stages (issue 10), with the soft 
 (no safety layer); the test replays them in paper mode (``min_separation = 0``, no zones).
 The horizon runs were re-recorded when the horizon planner changed by design (issue 12: the
 stage-wise NLP solved by fatrop, node 1's escape circles, the keep-out rows relaxed to what
-the loiter circles keep): ``python tests/data/golden/record.py --horizon`` re-records them
-alone.
+the loiter circles keep; again for fatrop's rows weighted by the previous multipliers):
+``python tests/data/golden/record.py --horizon`` re-records them alone.
 """
 
 from __future__ import annotations

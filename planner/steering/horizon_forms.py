@@ -155,8 +155,9 @@ class StagewiseForm:
         # then roll the states out through the exact dynamics (a dynamically feasible start).
         limit = np.array(pl.blocks, dtype=float)[:, None] * lay.max_turn
         u0 = np.clip(np.diff(np.concatenate([headings[None], node_psi]), axis=0), -limit, limit)
-        # The previous solve's multipliers weight the rows (row_weights): node by node, unshifted
-        # (measured: as good as shifting them along the nodes), where the nodes are the same.
+        # The previous solve's multipliers weight the rows (row_weights), node by node where the
+        # nodes are the same. Unshifted: shifting the 1-step nodes' by one node took more
+        # iterations (fig1a 3000 steps, JIT: 24 639 against 23 099).
         same = pl._form_of_previous is self and pl._previous_problem is problem and pl._previous_blocks == pl.blocks
         return problem.roll(u0.T, p), zeros[0], pl._previous[3] if same else zeros[1]
 

@@ -413,7 +413,6 @@ def test_horizon_plans_on_where_the_myopic_step_slides_along_a_zone():
     check_run(r, scenario)  # independent of the safety layer: the executed chords from the saved positions
 
 
-
 def test_row_weights_move_the_multipliers_not_the_solution(fig1a_state):
     """Rows weighted by any positive weights (here random, up to 1e3): the same plan, the same (unweighted)
     multipliers, and those satisfy the stationarity of the unweighted Lagrangian."""

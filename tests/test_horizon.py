@@ -98,7 +98,7 @@ def test_second_solve_reuses_the_solver_and_warm_start_needs_no_more_iterations(
 def test_injected_solver_failure_falls_back_to_the_myopic_step(solver, options, status):
     scenario = _two_close_teams()
     P, H, S, sensors = _state(scenario)
-    failing = RecedingHorizonPlanner(scenario, horizon=10, solver=solver, solver_options=options, rescue=False)
+    failing = RecedingHorizonPlanner(scenario, horizon=10, solver=solver, solver_options=options, rescue=False, cold_start=solver)
     plan = failing.plan(P, H, S, sensors)
     assert plan.fallback and not plan.success
     assert status in plan.status
@@ -115,10 +115,37 @@ def test_injected_solver_failure_falls_back_to_the_myopic_step(solver, options, 
 def test_a_failed_fatrop_solve_is_rescued_by_ipopt():
     scenario = _two_close_teams()
     P, H, S, sensors = _state(scenario)
-    plan = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0}).plan(P, H, S, sensors)
+    plan = RecedingHorizonPlanner(scenario, horizon=10, solver_options={"max_iter": 0}, cold_start="fatrop").plan(P, H, S, sensors)
     assert plan.success and not plan.fallback and plan.solver == "ipopt"
     # no zone, area or hard circle: nothing for the relaxed retry to relax, IPOPT rescues
     assert plan.status == "MaxIterExceeded (infeasible point); ipopt: Solve_Succeeded"
+
+
+def test_a_cold_start_is_solved_by_ipopt_and_the_warm_ones_by_fatrop():
+    scenario = _two_close_teams()
+    P, H, S, sensors = _state(scenario)
+    planner = RecedingHorizonPlanner(scenario, horizon=10)
+    first = planner.plan(P, H, S, sensors)
+    assert first.success and first.solver == "ipopt" and not first.warm_started
+    by_fatrop = RecedingHorizonPlanner(scenario, horizon=10, cold_start="fatrop").plan(P, H, S, sensors)
+    assert by_fatrop.success and by_fatrop.solver == "fatrop"
+    assert first.objective == pytest.approx(by_fatrop.objective, abs=1e-3)  # the same NLP, two forms
+    second = planner.plan(first.positions, first.headings, S, sensors)
+    assert second.warm_started and second.success and second.solver == "fatrop" and "ipopt" not in second.status
+    planner.reset()
+    assert planner.plan(second.positions, second.headings, S, sensors).solver == "ipopt"
+
+
+def test_a_failed_cold_ipopt_solve_is_followed_by_fatrop_and_not_asked_again():
+    scenario = _two_close_teams()
+    P, H, S, sensors = _state(scenario)
+    plan = RecedingHorizonPlanner(scenario, horizon=10, ipopt_options={"max_iter": 1}).plan(P, H, S, sensors)
+    assert plan.success and plan.solver == "fatrop"
+    assert plan.status.startswith("ipopt (cold): Maximum_Iterations") and plan.status.endswith("; fatrop: Success")
+    both = RecedingHorizonPlanner(scenario, horizon=10, ipopt_options={"max_iter": 1}, solver_options={"max_iter": 0}).plan(P, H, S, sensors)
+    assert both.fallback and both.status.count("ipopt") == 1  # the rescue does not ask IPOPT from the same start again
+    assert "fatrop: MaxIterExceeded" in both.status
+    np.testing.assert_allclose(both.positions, MyopicPlanner(scenario).plan(P, H, S, sensors).positions)
 
 
 def test_horizon_result_fields(horizon_run):
@@ -137,5 +164,9 @@ def test_bad_arguments():
         RecedingHorizonPlanner(scenario, min_separation=-1.0)
     with pytest.raises(ValueError, match="blocks"):
         RecedingHorizonPlanner(scenario, horizon=3, blocks=(2, 1, 1))
+    with pytest.raises(ValueError, match="cold_start"):
+        RecedingHorizonPlanner(scenario, cold_start="snopt")
+    with pytest.raises(ValueError, match="cold_start"):
+        RecedingHorizonPlanner(scenario, solver="ipopt", cold_start="fatrop")
     with pytest.raises(TypeError, match="ipopt_options"):
         RecedingHorizonPlanner(scenario, ipopt_options=[("max_iter", 3)])

@@ -77,7 +77,7 @@ def test_both_forms_are_the_same_nlp_at_the_same_point(fig1a_state):
 
 def test_fatrop_detects_the_stage_structure(fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
-    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop")
     plan = planner.plan(P, H, S, sensors, fim_prior=priors)
     assert plan.success and plan.solver == "fatrop" and plan.nodes == 20
     stats = planner.problem(planner._team_sensors_now).solver_stats("fatrop", sw.STAGEWISE_FATROP)
@@ -89,9 +89,9 @@ def test_fatrop_detects_the_stage_structure(fig1a_state):
 def test_fatrop_and_ipopt_find_the_same_plan(fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
     ref = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt").plan(P, H, S, sensors, fim_prior=priors)
-    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop")
     plan = planner.plan(P, H, S, sensors, fim_prior=priors)
-    assert ref.success and plan.success and ref.solver == "ipopt"
+    assert ref.success and plan.success and ref.solver == "ipopt" and plan.solver == "fatrop"
     assert plan.objective == pytest.approx(ref.objective, abs=5e-3)
     assert np.linalg.norm(plan.positions - ref.positions, axis=1).max() < 5.0  # m, of a 60 m step
     assert plan.trajectory.shape == (20, 6, 2)
@@ -369,7 +369,7 @@ def test_a_relaxed_retry_is_no_worse_than_its_start():
     ahead = 0.95 * P[0]  # 350 m ahead of UAV 1, on its way in
     zone = NoFlyZone(ahead + np.array([[-200.0, -200.0], [200.0, -200.0], [200.0, 200.0], [-200.0, 200.0]]), name="box")
     scenario = replace(base, no_fly_zones=(zone,))
-    planner = RecedingHorizonPlanner(scenario, horizon=10)
+    planner = RecedingHorizonPlanner(scenario, horizon=10, cold_start="fatrop")
     planner.plan(P, H, S, sensors)
     problem = planner._previous_problem
     p = planner._parameters(P, H, S, np.zeros((1, 2, 2)))
@@ -449,3 +449,28 @@ def test_row_weights_move_the_multipliers_not_the_solution(fig1a_state):
     np.testing.assert_array_equal(row_weights(None, problem.equality), np.ones(problem.n_g))
     lam = np.array([0.0, -5.0, 2e4, np.nan, 0.3])
     np.testing.assert_array_equal(row_weights(lam, [False, False, False, False, True]), [1.0, 5.0, WEIGHT_RANGE[1], 1.0, 1.0])
+
+
+def test_a_cold_plan_that_fatrop_never_returns_from_is_solved():
+    """fatrop 1.1.8 cold from the myopic rollout at step 1200 of fig1a (seed 0, prior 1e-6 I)
+    stays in its inertia correction without end; the default cold start (IPOPT) plans there.
+    In a child process, so that a regression fails on the time limit instead of hanging."""
+    import subprocess
+    import sys
+
+    from conftest import SCENARIOS
+
+    code = f"""
+import numpy as np
+from planner import RecedingHorizonPlanner, load_scenario, simulate
+scenario = load_scenario({str(SCENARIOS / "fig1a_sc_sc.toml")!r})
+r = simulate(scenario, steps=1200, seed=0)
+k = 1200
+planner = RecedingHorizonPlanner(scenario, horizon=20)
+sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
+plan = planner.plan(r.positions[k], r.headings[k], r.estimates[k], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
+print(plan.success, plan.solver, plan.fallback)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "ipopt", "False"]

@@ -180,6 +180,14 @@ class RecedingHorizonPlanner:
         falls back to the myopic step. fatrop has no feasibility restoration: a shifted start
         that a conservative smooth row rejects (a UAV the myopic step left against a zone)
         would otherwise fall back step after step (plans say which solver gave them, ``solver``).
+    cold_start : {"ipopt", "fatrop"}
+        fatrop only: the solver of a cold start (the first plan, and every plan after a
+        fallback, a ``reset`` or a change of constraint set). ``"ipopt"`` (default): IPOPT on
+        the lifted NLP, within its wall-time limit, from the myopic rollout; where it accepts
+        no plan, fatrop then solves from the same start (and the rescue skips IPOPT). Warm
+        starts go to fatrop either way. A cold fatrop solve far from its solution can stay in
+        fatrop's inertia correction without end (fatrop 1.1.8; README, "When things go
+        wrong"); IPOPT bounds its time and has a feasibility restoration.
     """
 
     def __init__(
@@ -202,6 +210,7 @@ class RecedingHorizonPlanner:
         circle_distance: float = 3000.0,
         constraint_set: str | None = None,
         rescue: bool = True,
+        cold_start: str = "ipopt",
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
@@ -209,7 +218,7 @@ class RecedingHorizonPlanner:
             scenario, horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient, min_separation=min_separation,
             hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
             ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
-            rescue=rescue,
+            rescue=rescue, cold_start=cold_start,
         )
         self.scenario = scenario
         self._settings = settings.arguments
@@ -233,7 +242,10 @@ class RecedingHorizonPlanner:
             self._form = LiftedForm(self)
         else:
             self._form = StagewiseForm(self, solver_options, self.jit)
-        self._rescue = LiftedForm(self) if solver == "fatrop" and rescue else None
+        # IPOPT on the lifted NLP: fatrop's rescue, and its cold starts (cold_start="ipopt").
+        self.cold_start = settings.cold_start
+        self._lifted = LiftedForm(self) if solver == "fatrop" and (rescue or self.cold_start == "ipopt") else None
+        self._rescue = self._lifted if rescue else None
         self.rescue = self._rescue is not None
         self._ipopt_items = tuple(sorted(options.items()))
         self._previous = None  # ((team_sensors, constraints), x, lam_x, lam_g) of the last accepted solve
@@ -431,12 +443,25 @@ class RecedingHorizonPlanner:
         if sides is None:
             sides = self.myopic.safety.escape_sides(P, headings, S)
         p = self._with_sides(base, now, sides)
-        form = self._form
-        out = form.solve(problem, x0, lam_x0, lam_g0, p)
-        self.jit_used = out.jit
-        solver = self.solver
-        if not out.accepted and self._rescue is not None:
-            out, form, problem, solver = self._rescued(out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p)
+        form, solver = self._form, self.solver
+        cold = None
+        if not warm and self._lifted is not None and self.cold_start == "ipopt":
+            lifted = self._lifted.problem(tuple(team_sensors), constraints)
+            cold = self._lifted.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
+            if cold.accepted:
+                form, problem, solver = self._lifted, lifted, "ipopt"
+        if cold is not None and cold.accepted:
+            out = cold
+        else:
+            out = form.solve(problem, x0, lam_x0, lam_g0, p)
+            self.jit_used = out.jit
+            if cold is not None:  # IPOPT's cold solve failed: fatrop's from the same start follows
+                log.info("cold IPOPT solve failed (%s); fatrop: %s", cold.status, out.status)
+                out.status, out.iterations, out.solver_time = (f"ipopt (cold): {cold.status}; fatrop: {out.status}", out.iterations + cold.iterations,
+                                                               out.solver_time + cold.solver_time)
+            if not out.accepted and self._rescue is not None:
+                out, form, problem, solver = self._rescued(out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p,
+                                                           ipopt_failed=cold is not None)
         if out.accepted:
             self._previous = ((team_sensors, constraints), out.x, out.lam_x, out.lam_g)
             self._previous_headings = headings.copy()
@@ -469,7 +494,7 @@ class RecedingHorizonPlanner:
             nodes=Hn,
         )
 
-    def _rescued(self, out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p):
+    def _rescued(self, out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p, ipopt_failed=False):
         """A failed fatrop solve retried from the same start: by fatrop on bounds relaxed to the start, then by IPOPT.
 
         The relaxed retry (:meth:`StagewiseForm.solve` with ``relax``) asks no smooth geometry
@@ -478,7 +503,8 @@ class RecedingHorizonPlanner:
         solves the lifted NLP; if that fails too, the start itself is the plan (it meets the
         relaxed bounds, :meth:`StagewiseForm.start_plan`). Returns ``(solution, form, problem,
         solver)``: the rescue's solution (its status, iterations and solver time include
-        fatrop's), and the form, problem and solver name of the plan.
+        fatrop's), and the form, problem and solver name of the plan. ``ipopt_failed``: IPOPT
+        already failed from this start (a cold start), so it is not asked again.
         """
         relaxed = form.solve(problem, x0, None, None, p, relax=True)
         if relaxed.status != NOTHING_TO_RELAX:
@@ -487,6 +513,8 @@ class RecedingHorizonPlanner:
             if relaxed.accepted:
                 return relaxed, form, problem, self.solver
             out = relaxed
+        if ipopt_failed:
+            return form.start_plan(problem, x0, p, out, relaxed.initial_objective), form, problem, self.solver
         lifted = self._rescue.problem(tuple(team_sensors), constraints)
         rescued = self._rescue.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
         log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)

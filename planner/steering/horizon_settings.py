@@ -17,6 +17,9 @@ from models._checks import as_float
 from .horizon_nlp import default_blocks
 from .stagewise_nlp import SOLVERS
 
+COLD_STARTS = ("ipopt", "fatrop")
+"""Which solver takes a cold start of ``solver="fatrop"`` (``cold_start``)."""
+
 TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
@@ -43,6 +46,8 @@ class HorizonSettings:
         The fixed terminal count (three spans of ``blocks`` where not given).
     fixed_terminal : bool
         ``terminal_steps`` was given.
+    cold_start : str
+        The solver of a cold start: ``"ipopt"`` (the default with either solver) or ``"fatrop"``.
     arguments : dict
         The keyword arguments as given (``constraint_set`` with its default filled in): what
         :meth:`~planner.steering.horizon.RecedingHorizonPlanner.for_scenario` passes on.
@@ -62,6 +67,7 @@ class HorizonSettings:
     terminal_steps: float
     fixed_terminal: bool
     terminal: str
+    cold_start: str
     arguments: dict
 
 
@@ -87,7 +93,7 @@ def _check_blocks(blocks, horizon: int) -> tuple:
 
 
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
-                     terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue) -> HorizonSettings:
+                     terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start) -> HorizonSettings:
     """Check the planner's options (raising on the first bad one) and fill in their defaults."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
@@ -105,10 +111,14 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         constraint_set = "all" if solver == "fatrop" else "adaptive"
     if constraint_set not in ("all", "adaptive"):
         raise ValueError(f"constraint_set must be 'all' or 'adaptive', got {constraint_set!r}")
+    if cold_start not in COLD_STARTS or (solver == "ipopt" and cold_start != "ipopt"):
+        allowed = COLD_STARTS if solver == "fatrop" else ("ipopt",)
+        raise ValueError(f"cold_start must be one of {allowed} with solver={solver!r}, got {cold_start!r}")
     arguments = dict(horizon=horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient,
                      min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
-                     circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue)
+                     circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue,
+                     cold_start=cold_start)
     full = _check_blocks(blocks, int(horizon))
     circle_blocks = None
     if circle_horizon is not None:
@@ -121,5 +131,5 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         horizon=int(horizon), solver=solver, jit=bool(jit), min_separation=separation, constraint_set=constraint_set, blocks=full,
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
-        terminal=terminal, arguments=arguments,
+        terminal=terminal, cold_start=cold_start, arguments=arguments,
     )

@@ -8,6 +8,8 @@ each configuration of ``--configs``:
 * ``fatrop+jit``: the same with compiled callbacks (``jit=True``);
 * ``fatrop+jit+circle10`` / ``fatrop+jit+circle6``: plus ``circle_horizon=10`` / ``6``
   (adaptive effort: fewer nodes while every UAV is within ``circle_distance`` of its circle);
+* ``fatrop+jit+cold-fatrop``: ``fatrop+jit`` with its cold starts by fatrop too
+  (``cold_start="fatrop"``; the default solves them by IPOPT);
 * ``ipopt``: ``solver="ipopt"`` on the lifted NLP.
 
 Every NLP a configuration can use (both node counts, the IPOPT rescue's lifted NLP, the JIT
@@ -73,6 +75,7 @@ CONFIGS = {
     "fatrop+jit": {"solver": "fatrop", "jit": True},
     "fatrop+jit+circle10": {"solver": "fatrop", "jit": True, "circle_horizon": 10},
     "fatrop+jit+circle6": {"solver": "fatrop", "jit": True, "circle_horizon": 6},
+    "fatrop+jit+cold-fatrop": {"solver": "fatrop", "jit": True, "cold_start": "fatrop"},
     "ipopt": {"solver": "ipopt"},
 }
 DEFAULT_CONFIGS = ("myopic", "fatrop", "fatrop+jit", "fatrop+jit+circle10", "fatrop+jit+circle6", "ipopt")

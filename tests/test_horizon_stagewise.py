@@ -257,7 +257,7 @@ def test_plan_keeps_out_of_a_no_fly_zone_and_its_chords_do_not_cut_it(solver):
     zone = centre + 250.0 * np.array([[-1, -1], [1, -1], [1, 1], [0, 0.2], [-1, 1]])  # a notched square
     assert _point_in_polygon(_flown_path(base, free_planner, base.uav_positions, base.uav_headings, free).reshape(-1, 2), zone).any()  # it binds
     scenario = replace(base, no_fly_zones=(NoFlyZone(zone, name="notch"),))
-    planner = RecedingHorizonPlanner(scenario, horizon=12, solver=solver)
+    planner = RecedingHorizonPlanner(scenario, horizon=12, solver=solver, cold_start=solver)  # every call by the solver tested
     P, H, S, sensors = _start(scenario)
     for _ in range(3):
         plan = planner.plan(P, H, S, sensors)
@@ -285,7 +285,7 @@ def test_hard_threat_circles_hold_between_nodes():
     base = close_scenario(("SC", "SC", "AOA"), distance=9000.0)
     centre = base.uav_positions.mean(axis=0) * 0.8
     scenario = replace(base, threats=(Threat(centre, 1000.0, hard_radius=400.0),))
-    planner = RecedingHorizonPlanner(scenario, horizon=12)
+    planner = RecedingHorizonPlanner(scenario, horizon=12, cold_start="fatrop")  # the stage-wise form's node inflation
     assert dict(planner.geometry_counts)["n_circles"] == 1
     P, H, S, sensors = _start(scenario)
     plan = planner.plan(P, H, S, sensors)
@@ -303,7 +303,7 @@ def test_plan_stays_inside_the_operating_area():
     area = np.array([[-20000.0, edge], [20000.0, edge], [20000.0, 20000.0], [-20000.0, 20000.0]])
     assert P[:, 1].min() > edge + 200.0
     scenario = replace(base, operating_area=area)
-    planner = RecedingHorizonPlanner(scenario, horizon=8)
+    planner = RecedingHorizonPlanner(scenario, horizon=8, cold_start="fatrop")
     for _ in range(2):
         plan = planner.plan(P, H, S, sensors)
         assert plan.success
@@ -327,8 +327,10 @@ def test_jit_falls_back_silently_without_a_compiler(monkeypatch, fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
     monkeypatch.setattr(jit_module, "compiler_available", lambda: None)
     planner = RecedingHorizonPlanner(scenario, horizon=5, jit=True)
-    plan = planner.plan(P, H, S, sensors, fim_prior=priors)
-    assert plan.success and not plan.jit and not planner.jit_used
+    first = planner.plan(P, H, S, sensors, fim_prior=priors)  # cold: IPOPT's
+    plan = planner.plan(first.positions, first.headings, S, sensors, fim_prior=priors)
+    assert plan.success and plan.warm_started and plan.solver == "fatrop"
+    assert not plan.jit and not planner.jit_used
 
 
 def test_circle_horizon_plans_fewer_nodes_while_circling():

@@ -6,6 +6,7 @@ NLP is solved in one of two forms (:mod:`planner.steering.horizon_forms`):
 
 * ``solver="fatrop"`` (default): the stage-wise NLP of :mod:`planner.steering.stagewise_nlp`,
   solved by fatrop's Riccati recursion, optionally with its callbacks compiled (``jit``);
+  its cold starts go to IPOPT on the lifted NLP first (``cold_start``);
 * ``solver="ipopt"``: the lifted multiple-shooting NLP of :mod:`planner.steering.horizon_nlp`,
   solved by IPOPT with primal and dual warm starts.
 
@@ -449,10 +450,8 @@ class RecedingHorizonPlanner:
             lifted = self._lifted.problem(tuple(team_sensors), constraints)
             cold = self._lifted.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
             if cold.accepted:
-                form, problem, solver = self._lifted, lifted, "ipopt"
-        if cold is not None and cold.accepted:
-            out = cold
-        else:
+                form, problem, solver, out = self._lifted, lifted, "ipopt", cold
+        if cold is None or not cold.accepted:
             out = form.solve(problem, x0, lam_x0, lam_g0, p)
             self.jit_used = out.jit
             if cold is not None:  # IPOPT's cold solve failed: fatrop's from the same start follows

@@ -468,7 +468,7 @@ from planner import RecedingHorizonPlanner, load_scenario, simulate
 scenario = load_scenario({str(SCENARIOS / "fig1a_sc_sc.toml")!r})
 r = simulate(scenario, steps=1200, seed=0)
 k = 1200
-planner = RecedingHorizonPlanner(scenario, horizon=20)
+planner = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options={{"max_wall_time": 5.0}})  # 0.14 s here: room for a slow machine
 sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
 plan = planner.plan(r.positions[k], r.headings[k], r.estimates[k], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
 print(plan.success, plan.solver, plan.fallback)

@@ -476,3 +476,29 @@ print(plan.success, plan.solver, plan.fallback)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["True", "ipopt", "False"]
+
+
+def test_a_cold_start_begins_with_the_step_the_safety_layer_would_fly():
+    """A wall 250 m ahead of the middle UAV: the safety layer turns its myopic step 10 deg the other
+    way; the rollout a cold start begins from takes that step (not the raw myopic one), and asking
+    the layer changes none of its state."""
+    base = close_scenario(("SC", "SC", "AOA"), distance=9000.0)
+    P, _, S, sensors = _start(base)
+    H = np.arctan2(-P[:, 1], -P[:, 0])  # every UAV heads straight at the emitter
+    n = np.array([np.cos(H[1]), np.sin(H[1])])
+    t = np.array([-n[1], n[0]])
+    ahead = P[1] + 250.0 * n
+    wall = np.array([ahead - 600 * t, ahead + 600 * t, ahead + 600 * t + 800 * n, ahead - 600 * t + 800 * n])
+    scenario = replace(base, no_fly_zones=(NoFlyZone(wall, name="wall"),))
+    planner = RecedingHorizonPlanner(scenario, horizon=6)
+    ts = (tuple(sensors),)
+    raw = planner.myopic._plan(P, H, S, ts, np.zeros((1, 2, 2)))
+    layer = planner.myopic.safety
+    before = (layer._sides, layer._sides_state, layer.warned)
+    safe = layer.preview(P, H, raw.headings, S, proposed_positions=raw.positions)
+    assert all(now is was for now, was in zip((layer._sides, layer._sides_state, layer.warned), before))
+    fresh = RecedingHorizonPlanner(scenario, horizon=6).myopic.safety.certify(P, H, raw.headings, S, proposed_positions=raw.positions)
+    np.testing.assert_array_equal(safe.headings, fresh.headings)
+    assert safe.changed[1] and abs(np.degrees(wrap_angle(safe.headings[1] - raw.headings[1]))) > 5.0
+    first = planner._rollout(P, H, S, ts)[0]
+    np.testing.assert_allclose(wrap_angle(first - safe.headings), 0.0, atol=1e-12)

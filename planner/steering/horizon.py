@@ -412,15 +412,24 @@ class RecedingHorizonPlanner:
         return self._vector.with_sides(base, now, sides)
 
     def _rollout(self, P, headings, S, team_sensors) -> np.ndarray:
-        """Per-step headings (span, U) of the myopic planner flown over the horizon, estimates held."""
+        """Per-step headings (span, U) of the myopic planner flown over the horizon, estimates held.
+
+        The first step is the myopic step as the safety layer would fly it (a fallback's
+        step): where the layer turns the myopic heading away, a cold start begins from the
+        admissible one, not from a first node no plan near it can certify.
+        """
         N = self.layout.n_teams
         psi = np.zeros((self.span, P.shape[0]))
         zero = np.zeros((N, 2, 2))
         for k in range(self.span):
             step = self.myopic._plan(P, headings, S, team_sensors, zero)
+            new_h, new_p = step.headings, step.positions
+            if k == 0:
+                safe = self.myopic.safety.preview(P, headings, new_h, S, proposed_positions=new_p)
+                new_h, new_p = safe.headings, safe.positions
             # Unwrapped, so that consecutive headings differ by the turn actually flown.
-            headings = headings + wrap_angle(step.headings - headings)
-            P = step.positions
+            headings = headings + wrap_angle(new_h - headings)
+            P = new_p
             psi[k] = headings
         return psi
 

@@ -148,6 +148,14 @@ class SafetyLayer(Proximity):
             return SafeStep(P1, Psi, np.zeros(U, dtype=bool), unsafe, True)
         return self._repair(P, H, Psi, S, act, near, tiers, P1)
 
+    def preview(self, positions, headings, proposed, estimates, proposed_positions=None) -> SafeStep:
+        """What :meth:`certify` makes of ``proposed``, the layer left as it was (no sides committed, no warning)."""
+        kept = self._sides, self._sides_state, self.warned
+        try:
+            return self.certify(positions, headings, proposed, estimates, proposed_positions=proposed_positions)
+        finally:
+            self._sides, self._sides_state, self.warned = kept
+
     def admissible(self, positions, headings, proposed, estimates, active=None, gps_sigma=None, proposed_positions=None) -> bool:
         """Whether the proposed step is admissible as a whole (the horizon planner's certification).
 

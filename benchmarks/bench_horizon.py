@@ -169,9 +169,9 @@ def prebuild(hp, scn) -> dict:
             entry["solver_s"] = time.perf_counter() - t0
             entry["jit_used"] = problem.jit_used("fatrop")
             entry["jit_compiled"] = bool(_cache_files(cache) - before)
-        if hp._rescue is not None:
+        if hp._lifted is not None:
             t0 = time.perf_counter()
-            lifted = hp._rescue.problem(ts, hp._constraints or hp._all_constraints())
+            lifted = hp._lifted.problem(ts, hp._constraints or hp._all_constraints())
             entry["rescue_problem_s"] = time.perf_counter() - t0
             entry["rescue_build_s"] = float(lifted.build_time)
         out["structures"].append(entry)

@@ -246,8 +246,7 @@ class RecedingHorizonPlanner:
         # IPOPT on the lifted NLP: fatrop's rescue, and its cold starts (cold_start="ipopt").
         self.cold_start = settings.cold_start
         self._lifted = LiftedForm(self) if solver == "fatrop" and (rescue or self.cold_start == "ipopt") else None
-        self._rescue = self._lifted if rescue else None
-        self.rescue = self._rescue is not None
+        self.rescue = solver == "fatrop" and bool(rescue)
         self._ipopt_items = tuple(sorted(options.items()))
         self._previous = None  # ((team_sensors, constraints), x, lam_x, lam_g) of the last accepted solve
         self._previous_problem = self._previous_blocks = self._previous_headings = self._form_of_previous = None
@@ -456,8 +455,7 @@ class RecedingHorizonPlanner:
         form, solver = self._form, self.solver
         cold = None
         if not warm and self._lifted is not None and self.cold_start == "ipopt":
-            lifted = self._lifted.problem(tuple(team_sensors), constraints)
-            cold = self._lifted.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
+            cold, lifted = self._lifted_solve(team_sensors, constraints, start_psi, start_pos, p)
             if cold.accepted:
                 form, problem, solver, out = self._lifted, lifted, "ipopt", cold
         if cold is None or not cold.accepted:
@@ -467,7 +465,7 @@ class RecedingHorizonPlanner:
                 log.info("cold IPOPT solve failed (%s); fatrop: %s", cold.status, out.status)
                 out.status, out.iterations, out.solver_time = (f"ipopt (cold): {cold.status}; fatrop: {out.status}", out.iterations + cold.iterations,
                                                                out.solver_time + cold.solver_time)
-            if not out.accepted and self._rescue is not None:
+            if not out.accepted and self.rescue:
                 out, form, problem, solver = self._rescued(out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p,
                                                            ipopt_failed=cold is not None)
         if out.accepted:
@@ -521,17 +519,21 @@ class RecedingHorizonPlanner:
             if relaxed.accepted:
                 return relaxed, form, problem, self.solver
             out = relaxed
-        if ipopt_failed:
-            return form.start_plan(problem, x0, p, out, relaxed.initial_objective), form, problem, self.solver
-        lifted = self._rescue.problem(tuple(team_sensors), constraints)
-        rescued = self._rescue.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p)
-        log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)
-        rescued.status = f"{out.status}; ipopt: {rescued.status}"
-        rescued.iterations += out.iterations
-        rescued.solver_time += out.solver_time
-        if rescued.accepted:
-            return rescued, self._rescue, lifted, "ipopt"
-        return form.start_plan(problem, x0, p, rescued, relaxed.initial_objective), form, problem, self.solver
+        if not ipopt_failed:
+            rescued, lifted = self._lifted_solve(team_sensors, constraints, start_psi, start_pos, p)
+            log.info("fatrop failed (%s); IPOPT on the lifted NLP: %s", out.status, rescued.status)
+            rescued.status = f"{out.status}; ipopt: {rescued.status}"
+            rescued.iterations += out.iterations
+            rescued.solver_time += out.solver_time
+            if rescued.accepted:
+                return rescued, self._lifted, lifted, "ipopt"
+            out = rescued
+        return form.start_plan(problem, x0, p, out, relaxed.initial_objective), form, problem, self.solver
+
+    def _lifted_solve(self, team_sensors, constraints, start_psi, start_pos, p):
+        """IPOPT on the lifted NLP from the nodes ``(start_psi, start_pos)``, no dual start (a cold start, the rescue): ``(solution, problem)``."""
+        lifted = self._lifted.problem(tuple(team_sensors), constraints)
+        return self._lifted.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p), lifted
 
     def _executed(self, form, problem, x, P, headings, S):
         """The first step of an accepted solution ``x``, kept out of the keep-out for ever, and the planned nodes.

@@ -149,7 +149,7 @@ class SafetyLayer(Proximity):
         return self._repair(P, H, Psi, S, act, near, tiers, P1)
 
     def preview(self, positions, headings, proposed, estimates, proposed_positions=None) -> SafeStep:
-        """What :meth:`certify` makes of ``proposed``, the layer left as it was (no sides committed, no warning)."""
+        """What :meth:`certify` makes of ``proposed``, the layer left as it was (no sides committed, its warning flag kept)."""
         kept = self._sides, self._sides_state, self.warned
         try:
             return self.certify(positions, headings, proposed, estimates, proposed_positions=proposed_positions)

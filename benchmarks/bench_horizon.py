@@ -10,6 +10,8 @@ each configuration of ``--configs``:
   (adaptive effort: fewer nodes while every UAV is within ``circle_distance`` of its circle);
 * ``fatrop+jit+cold-fatrop``: ``fatrop+jit`` with its cold starts by fatrop too
   (``cold_start="fatrop"``; the default solves them by IPOPT);
+* ``fatrop+jit+prox0`` / ``fatrop+jit+prox3e-3``: ``fatrop+jit`` with ``proximal=0`` (no
+  proximal term in the warm solves; the default is 1e-3) / ``proximal=3e-3``;
 * ``ipopt``: ``solver="ipopt"`` on the lifted NLP.
 
 Every NLP a configuration can use (both node counts, the IPOPT rescue's lifted NLP, the JIT
@@ -76,6 +78,8 @@ CONFIGS = {
     "fatrop+jit+circle10": {"solver": "fatrop", "jit": True, "circle_horizon": 10},
     "fatrop+jit+circle6": {"solver": "fatrop", "jit": True, "circle_horizon": 6},
     "fatrop+jit+cold-fatrop": {"solver": "fatrop", "jit": True, "cold_start": "fatrop"},
+    "fatrop+jit+prox0": {"solver": "fatrop", "jit": True, "proximal": 0.0},
+    "fatrop+jit+prox3e-3": {"solver": "fatrop", "jit": True, "proximal": 3e-3},
     "ipopt": {"solver": "ipopt"},
 }
 DEFAULT_CONFIGS = ("myopic", "fatrop", "fatrop+jit", "fatrop+jit+circle10", "fatrop+jit+circle6", "ipopt")

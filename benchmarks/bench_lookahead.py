@@ -57,6 +57,7 @@ BUNCHED_GAIN = 0.10
 VARIANTS = {
     "today": {},
     "time_left": {"terminal": "time_left"},
+    "prox0": {"proximal": 0.0},
 }
 """Horizon planner settings compared (``RecedingHorizonPlanner`` keyword arguments); ``today`` is the default planner."""
 

@@ -168,5 +168,13 @@ def test_bad_arguments():
         RecedingHorizonPlanner(scenario, cold_start="snopt")
     with pytest.raises(ValueError, match="cold_start"):
         RecedingHorizonPlanner(scenario, solver="ipopt", cold_start="fatrop")
+    with pytest.raises(ValueError, match="proximal"):
+        RecedingHorizonPlanner(scenario, proximal=-1e-3)
+    with pytest.raises(ValueError, match="proximal"):
+        RecedingHorizonPlanner(scenario, proximal=float("nan"))
+    with pytest.raises(ValueError, match="proximal"):
+        RecedingHorizonPlanner(scenario, solver="ipopt", proximal=1e-3)
+    with pytest.raises(TypeError, match="proximal"):
+        RecedingHorizonPlanner(scenario, proximal="big")
     with pytest.raises(TypeError, match="ipopt_options"):
         RecedingHorizonPlanner(scenario, ipopt_options=[("max_iter", 3)])

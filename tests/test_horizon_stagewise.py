@@ -453,6 +453,60 @@ def test_row_weights_move_the_multipliers_not_the_solution(fig1a_state):
     np.testing.assert_array_equal(row_weights(lam, [False, False, False, False, True]), [1.0, 5.0, WEIGHT_RANGE[1], 1.0, 1.0])
 
 
+def test_the_proximal_term_is_rho_over_two_times_the_turns_moved_and_is_left_out_of_the_objective(fig1a_state):
+    """A solve with ``proximal=rho`` is stationary for f + rho/2 |u - u_start|^2 (in the free turns), not
+    for f alone; it moves the turns less than a solve without it; its objective is the NLP's at its point."""
+    import casadi as ca
+
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    P, H, S, ts, priors = check_plan_inputs(planner.layout, P, H, S, sensors, priors)
+    planner._team_sensors_now = ts
+    problem, form = planner.problem(ts), planner._form
+    p = planner._parameters(P, H, S, priors)
+    x0 = form.start(problem, P, H, S, ts, p, warm=False)[0]
+    rho = 50.0
+    free = form.solve(problem, x0, None, None, p)
+    held = form.solve(problem, x0, None, None, p, proximal=rho)
+    assert free.accepted and held.accepted
+    assert held.objective == pytest.approx(problem.objective_value(held.x, p), abs=1e-9)
+    assert held.objective <= free.objective + 1e-6  # the term costs objective
+    u0 = problem.controls_of(x0)
+    moved_free, moved_held = np.abs(problem.controls_of(free.x) - u0).max(), np.abs(problem.controls_of(held.x) - u0).max()
+    assert moved_held < 0.5 * moved_free
+    x, pp = problem.nlp["x"], problem.nlp["p"]
+    grad = ca.Function("grad", [x, pp], [ca.gradient(problem.nlp["f"], x), ca.jacobian(problem.nlp["g"], x)])
+    gf, jac = (np.array(v) for v in grad(held.x, p))
+    gf = gf.ravel()
+    lbx, ubx = problem.bounds(planner.layout.max_turn)
+    controls = problem.control_index.ravel()
+    inside = controls[(held.x[controls] > lbx[controls] + 1e-6) & (held.x[controls] < ubx[controls] - 1e-6)]
+    assert inside.size > 0.5 * controls.size
+    lagrangian = gf + jac.T @ held.lam_g
+    with_term = lagrangian[inside] + rho * (held.x[inside] - np.asarray(x0)[inside])
+    assert np.abs(with_term).max() < 0.05 * np.abs(lagrangian[inside]).max()
+    half = lagrangian[inside] + 0.5 * rho * (held.x[inside] - np.asarray(x0)[inside])  # a term of rho/4 |u - u_start|^2
+    assert np.abs(half).max() > 5 * np.abs(with_term).max()
+
+
+def test_warm_fatrop_solves_take_the_proximal_weight_and_cold_ones_none(fig1a_state):
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop", proximal=2e-3)
+    assert RecedingHorizonPlanner(scenario, horizon=20).proximal == 1e-3
+    assert RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt").proximal == 0.0
+    seen, solve = [], planner._form.solve
+
+    def spy(*args, proximal=0.0, **kw):
+        seen.append(proximal)
+        return solve(*args, proximal=proximal, **kw)
+
+    planner._form.solve = spy
+    for _ in range(2):
+        plan = planner.plan(P, H, S, sensors, priors)
+        P, H = plan.positions, plan.headings
+    assert seen == [0.0, 2e-3] and plan.warm_started and not plan.fallback
+
+
 def test_a_cold_plan_that_fatrop_never_returns_from_is_solved():
     """fatrop 1.1.8 cold from the myopic rollout at step 1200 of fig1a (seed 0, prior 1e-6 I)
     stays in its inertia correction without end; the default cold start (IPOPT) plans there.

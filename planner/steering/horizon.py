@@ -189,6 +189,12 @@ class RecedingHorizonPlanner:
         starts go to fatrop either way. A cold fatrop solve far from its solution can stay in
         fatrop's inertia correction without end (fatrop 1.1.8; README, "When things go
         wrong"); IPOPT bounds its time and has a feasibility restoration.
+    proximal : float, optional
+        fatrop only: a warm solve minimises ``proximal / 2 * |u - u_start|^2`` besides the
+        objective (``u``: the node turns, rad; ``u_start``: the shifted previous plan's), which
+        bounds its steps along the NLP's nearly flat directions (default
+        :data:`~planner.steering.horizon_settings.DEFAULT_PROXIMAL`; 0: none). Plans report the
+        objective without it.
     """
 
     def __init__(
@@ -212,6 +218,7 @@ class RecedingHorizonPlanner:
         constraint_set: str | None = None,
         rescue: bool = True,
         cold_start: str = "ipopt",
+        proximal: float | None = None,
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
@@ -219,7 +226,7 @@ class RecedingHorizonPlanner:
             scenario, horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient, min_separation=min_separation,
             hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
             ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
-            rescue=rescue, cold_start=cold_start,
+            rescue=rescue, cold_start=cold_start, proximal=proximal,
         )
         self.scenario = scenario
         self._settings = settings.arguments
@@ -244,7 +251,7 @@ class RecedingHorizonPlanner:
         else:
             self._form = StagewiseForm(self, solver_options, self.jit)
         # IPOPT on the lifted NLP: fatrop's rescue, and its cold starts (cold_start="ipopt").
-        self.cold_start = settings.cold_start
+        self.cold_start, self.proximal = settings.cold_start, settings.proximal
         self._lifted = LiftedForm(self) if solver == "fatrop" and (rescue or self.cold_start == "ipopt") else None
         self.rescue = solver == "fatrop" and bool(rescue)
         self._ipopt_items = tuple(sorted(options.items()))
@@ -459,7 +466,7 @@ class RecedingHorizonPlanner:
             if cold.accepted:
                 form, problem, solver, out = self._lifted, lifted, "ipopt", cold
         if cold is None or not cold.accepted:
-            out = form.solve(problem, x0, lam_x0, lam_g0, p)
+            out = form.solve(problem, x0, lam_x0, lam_g0, p, proximal=self.proximal if warm else 0.0)
             self.jit_used = out.jit
             if cold is not None:  # IPOPT's cold solve failed: fatrop's from the same start follows
                 log.info("cold IPOPT solve failed (%s); fatrop: %s", cold.status, out.status)

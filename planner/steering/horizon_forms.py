@@ -101,7 +101,10 @@ class LiftedForm:
         lam_g0[-3 * N :] = np.stack([c / det, -2 * b / det, a / det], axis=1).ravel()
         return x0, lam_x0, lam_g0
 
-    def solve(self, problem, x0, lam_x0, lam_g0, p) -> Solution:
+    def solve(self, problem, x0, lam_x0, lam_g0, p, proximal: float = 0.0) -> Solution:
+        """IPOPT from ``x0`` with the multipliers ``lam_x0, lam_g0`` (``proximal`` must be 0: the lifted NLP has no proximal term)."""
+        if proximal:
+            raise ValueError("the lifted NLP has no proximal term")
         lbg, ubg = turn_bounds(problem, self.planner.blocks, self.planner.layout.max_turn)
         t1 = time.perf_counter()
         sol = problem.solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lam_x0=lam_x0, lam_g0=lam_g0)
@@ -161,8 +164,12 @@ class StagewiseForm:
         same = pl._form_of_previous is self and pl._previous_problem is problem and pl._previous_blocks == pl.blocks
         return problem.roll(u0.T, p), zeros[0], pl._previous[3] if same else zeros[1]
 
-    def solve(self, problem, x0, lam_x0, lam_g0, p, relax: bool = False) -> Solution:
+    def solve(self, problem, x0, lam_x0, lam_g0, p, relax: bool = False, proximal: float = 0.0) -> Solution:
         """fatrop from ``x0``; with ``relax``, on the bounds relaxed to the start (:func:`~planner.steering.stagewise_bounds.relaxed_bounds`).
+
+        ``proximal``: the weight of the proximal term on the turns about ``x0``'s
+        (:func:`~planner.steering.row_weights.weighted_nlp`); the solution's ``objective`` is
+        the NLP's, without it.
 
         A relaxed solve is a retry: a plan it accepts is no worse than the start in every
         relaxed row and in the objective (and where it accepts none, the start itself may be
@@ -180,7 +187,10 @@ class StagewiseForm:
         else:
             lbg, ubg = problem.solver_bounds(BACKOFF)
         t1 = time.perf_counter()
-        x, f, g, _, lam_g, _ = solver(x0, np.concatenate([p, weights]), lbx, ubx, lbg * weights, ubg * weights)
+        controls = problem.control_index.ravel()
+        u_start, rho = np.asarray(x0, dtype=float).ravel()[controls], np.full(controls.size, float(proximal))
+        x, f, g, _, lam_g, _ = solver(x0, np.concatenate([p, weights, u_start, rho]), lbx, ubx, lbg * weights, ubg * weights)
+        f = f - 0.5 * float(rho @ (x[controls] - u_start) ** 2)  # the objective without the proximal term
         solver_time = time.perf_counter() - t1
         g, lam_g = g / weights, lam_g * weights  # the unweighted rows and their multipliers
         stats = solver.stats()

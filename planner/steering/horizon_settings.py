@@ -20,6 +20,9 @@ from .stagewise_nlp import SOLVERS
 COLD_STARTS = ("ipopt", "fatrop")
 """Which solver takes a cold start of ``solver="fatrop"`` (``cold_start``)."""
 
+DEFAULT_PROXIMAL = 1e-3
+"""The proximal weight of fatrop's warm solves (``proximal``), per rad^2 of node turn."""
+
 TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
@@ -48,6 +51,9 @@ class HorizonSettings:
         ``terminal_steps`` was given.
     cold_start : str
         The solver of a cold start: ``"ipopt"`` (the default with either solver) or ``"fatrop"``.
+    proximal : float
+        The proximal weight of warm fatrop solves (:data:`DEFAULT_PROXIMAL` where not given;
+        0 with IPOPT).
     arguments : dict
         The keyword arguments as given (``constraint_set`` with its default filled in): what
         :meth:`~planner.steering.horizon.RecedingHorizonPlanner.for_scenario` passes on.
@@ -68,6 +74,7 @@ class HorizonSettings:
     fixed_terminal: bool
     terminal: str
     cold_start: str
+    proximal: float
     arguments: dict
 
 
@@ -93,7 +100,8 @@ def _check_blocks(blocks, horizon: int) -> tuple:
 
 
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
-                     terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start) -> HorizonSettings:
+                     terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start,
+                     proximal=None) -> HorizonSettings:
     """Check the planner's options (raising on the first bad one) and fill in their defaults."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
@@ -114,11 +122,17 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
     if cold_start not in COLD_STARTS or (solver == "ipopt" and cold_start != "ipopt"):
         allowed = COLD_STARTS if solver == "fatrop" else ("ipopt",)
         raise ValueError(f"cold_start must be one of {allowed} with solver={solver!r}, got {cold_start!r}")
+    if proximal is None:
+        weight = DEFAULT_PROXIMAL if solver == "fatrop" else 0.0
+    else:
+        weight = as_float("proximal", proximal, nonnegative=True)
+        if solver != "fatrop" and weight != 0.0:
+            raise ValueError(f"proximal applies to solver='fatrop' (IPOPT's warm starts take its multipliers), got {proximal!r}")
     arguments = dict(horizon=horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient,
                      min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
                      circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue,
-                     cold_start=cold_start)
+                     cold_start=cold_start, proximal=proximal)
     full = _check_blocks(blocks, int(horizon))
     circle_blocks = None
     if circle_horizon is not None:
@@ -131,5 +145,5 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         horizon=int(horizon), solver=solver, jit=bool(jit), min_separation=separation, constraint_set=constraint_set, blocks=full,
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
-        terminal=terminal, cold_start=cold_start, arguments=arguments,
+        terminal=terminal, cold_start=cold_start, proximal=weight, arguments=arguments,
     )

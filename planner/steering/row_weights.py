@@ -26,10 +26,20 @@ import numpy as np
 WEIGHT_RANGE = (1.0, 1e3)
 
 
-def weighted_nlp(nlp: dict) -> dict:
-    """``nlp`` with its rows multiplied by weights ``w`` (``n_g`` parameters appended to ``p``)."""
+def weighted_nlp(nlp: dict, control_index) -> dict:
+    """``nlp`` with its rows multiplied by weights ``w`` and a proximal term on its controls.
+
+    Parameters appended to ``p``: ``n_g`` row weights ``w``, then the reference controls
+    ``u_ref`` and the proximal weights ``rho`` (one per control, in the order of
+    ``control_index.ravel()``); the objective (minimised) gains
+    ``sum(rho / 2 * (u - u_ref)**2)``.
+    """
     w = ca.SX.sym("row_weight", nlp["g"].numel())
-    return {"x": nlp["x"], "p": ca.vertcat(nlp["p"], w), "f": nlp["f"], "g": nlp["g"] * w}
+    ci = np.asarray(control_index).ravel().tolist()
+    u_ref = ca.SX.sym("control_reference", len(ci))
+    rho = ca.SX.sym("proximal_weight", len(ci))
+    f = nlp["f"] + 0.5 * ca.dot(rho, (nlp["x"][ci] - u_ref) ** 2)
+    return {"x": nlp["x"], "p": ca.vertcat(nlp["p"], w, u_ref, rho), "f": f, "g": nlp["g"] * w}
 
 
 def row_weights(lam_g, equality) -> np.ndarray:

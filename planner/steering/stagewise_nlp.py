@@ -246,7 +246,8 @@ class StagewiseNLP:
         ``options`` override :data:`STAGEWISE_FATROP` / :data:`STAGEWISE_IPOPT`; each distinct
         set of options is its own cached solver. fatrop solves the rows weighted
         (:func:`~planner.steering.row_weights.weighted_nlp`): its ``p`` is this NLP's ``p``
-        followed by ``n_g`` row weights.
+        followed by ``n_g`` row weights, the reference turns and the proximal weights (one
+        each per control).
         """
         if name not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
@@ -261,7 +262,7 @@ class StagewiseNLP:
                 opts.update({"structure_detection": "auto", "fatrop": merged, "expand": True})
             else:
                 opts.update({"ipopt": merged})
-            source = weighted_nlp(self.nlp) if name == "fatrop" else self.nlp
+            source = weighted_nlp(self.nlp, self.control_index) if name == "fatrop" else self.nlp
             if self.jit_requested:
                 if name not in self.jit_libraries:
                     tag = hashlib.sha256(repr(self.structure).encode()).hexdigest()[:10]
@@ -299,7 +300,7 @@ class StagewiseNLP:
             f = self.solvers.get(("external", lib))
             if f is None:
                 f = self.solvers[("external", lib)] = ca.external("nlp_f", lib)
-            p = np.concatenate([p, np.ones(self.n_g)]) if solver == "fatrop" else p  # unit row weights: f does not depend on them
+            p = np.concatenate([p, np.ones(self.n_g), np.zeros(2 * self.control_index.size)]) if solver == "fatrop" else p  # unit row weights, no proximal term
             return -float(self._kernel(("external", lib), f)(x, p)[0].item())
         return float(self._kernel("objective", self.objective)(x, p)[0].item())
 

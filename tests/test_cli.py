@@ -685,6 +685,19 @@ def test_run_horizon_with_the_solver_options(tmp_path):
                    "--terminal", "time_left", "--out", str(tmp_path / "tl"), "-q")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "tl").metadata["terminal"] == "time_left"
+    assert SimulationResult.load(tmp_path / "tl").metadata["proximal"] == 1e-3
+    assert SimulationResult.load(tmp_path / "tl").metadata["cold_start"] == "ipopt"
+    proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
+                   "--cold-start", "fatrop", "--proximal", "0", "--out", str(tmp_path / "cf"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    meta = SimulationResult.load(tmp_path / "cf").metadata
+    assert meta["cold_start"] == "fatrop" and meta["proximal"] == 0.0
+    for extra in (["--cold-start", "fatrop"], ["--proximal", "0.1"]):
+        bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "2", "--solver", "ipopt", *extra,
+                      "--out", str(tmp_path / "badip"))
+        assert bad.returncode == 2 and "apply to --solver fatrop" in bad.stderr
+    bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--proximal", "-1", "--out", str(tmp_path / "badp"))
+    assert bad.returncode == 2 and "--proximal" in bad.stderr
     bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "4", "--horizon", "6",
                   "--circle-horizon", "8", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "--circle-horizon (8) must not exceed --horizon (6)" in bad.stderr

@@ -51,6 +51,7 @@ _positive_int = _number_parser(int, "a whole number >= 1", lambda v: v >= 1)
 _nonnegative_int = _number_parser(int, "a whole number >= 0", lambda v: v >= 0)
 _positive_float = _number_parser(float, "a finite number > 0", lambda v: math.isfinite(v) and v > 0)
 _finite_float = _number_parser(float, "a finite number", math.isfinite)
+_nonnegative_float = _number_parser(float, "a finite number >= 0", lambda v: math.isfinite(v) and v >= 0)
 
 
 def _one_line(text: str) -> str:
@@ -276,12 +277,18 @@ def _report_result(result, label: str) -> list[str]:
 
 
 def _horizon_options(args) -> dict:
-    """The horizon planner's options the command line asks for (``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``)."""
+    """The horizon planner's options the command line asks for (``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``,
+    ``--cold-start``, ``--proximal``)."""
     circle = getattr(args, "circle_horizon", None)
     if circle is not None and circle > args.horizon:
         raise UsageError(f"--circle-horizon ({circle}) must not exceed --horizon ({args.horizon})")
-    return dict(solver=getattr(args, "solver", "fatrop"), jit=bool(getattr(args, "jit", False)), circle_horizon=circle,
-                terminal=getattr(args, "terminal", "fixed"))
+    solver, cold, proximal = getattr(args, "solver", "fatrop"), getattr(args, "cold_start", "ipopt"), getattr(args, "proximal", None)
+    if solver == "ipopt" and (cold != "ipopt" or proximal):
+        raise UsageError("--cold-start fatrop and --proximal apply to --solver fatrop")
+    options = dict(solver=solver, jit=bool(getattr(args, "jit", False)), circle_horizon=circle, terminal=getattr(args, "terminal", "fixed"))
+    # Only where asked for, so that a campaign's options (its identity on resume) read as before.
+    options.update({"cold_start": cold} if cold != "ipopt" else {}, **({"proximal": proximal} if proximal is not None else {}))
+    return options
 
 
 def _horizon_planner(scenario, args):

@@ -16,6 +16,7 @@ from .common import (
     PROG,
     RUN_STEPS,
     _finite_float,
+    _nonnegative_float,
     _nonnegative_int,
     _positive_float,
     _positive_int,
@@ -185,6 +186,12 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
                              "the first compilation takes minutes)")
     parser.add_argument("--circle-horizon", type=_positive_int, default=None, metavar="N",
                         help="plan N nodes instead of H while every UAV circles near its keep-out circle (default: always H)")
+    parser.add_argument("--cold-start", choices=("ipopt", "fatrop"), default="ipopt",
+                        help="solver of the horizon's cold starts with --solver fatrop: IPOPT on the lifted NLP, "
+                             "or fatrop (default: ipopt)")
+    parser.add_argument("--proximal", type=_nonnegative_float, default=None, metavar="W",
+                        help="weight of the proximal term on the turns in fatrop's warm solves, per rad^2; 0 turns it off "
+                             "(default: 1e-3)")
     parser.add_argument("--terminal", choices=("fixed", "time_left"), default="fixed",
                         help="what the horizon's final node counts for the rest of the mission: three spans of measurements, "
                              "or the steps the run has left after the span (default: fixed)")

@@ -147,6 +147,8 @@ def simulate(
         "solver": getattr(loop.planner, "solver", None) if mode == "horizon" else None,
         "jit": bool(getattr(loop.planner, "jit_used", False)) if mode == "horizon" else None,
         "terminal": getattr(loop.planner, "terminal", None) if mode == "horizon" else None,
+        "cold_start": getattr(loop.planner, "cold_start", None) if mode == "horizon" else None,
+        "proximal": getattr(loop.planner, "proximal", None) if mode == "horizon" else None,
         "information": scenario.information,
         "loss": loss,
         "events": [event_to_dict(e) for e in scenario.events],

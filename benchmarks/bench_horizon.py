@@ -12,6 +12,8 @@ each configuration of ``--configs``:
   (``cold_start="fatrop"``; the default solves them by IPOPT);
 * ``fatrop+jit+prox0`` / ``fatrop+jit+prox3e-3``: ``fatrop+jit`` with ``proximal=0`` (no
   proximal term in the warm solves; the default is 1e-3) / ``proximal=3e-3``;
+* ``fatrop+jit+cvt1e-6``: ``fatrop+jit`` solved to ``constr_viol_tol = 1e-6`` (the setting
+  before fatrop's default 1e-4 was taken);
 * ``ipopt``: ``solver="ipopt"`` on the lifted NLP.
 
 Every NLP a configuration can use (both node counts, the IPOPT rescue's lifted NLP, the JIT
@@ -80,6 +82,7 @@ CONFIGS = {
     "fatrop+jit+cold-fatrop": {"solver": "fatrop", "jit": True, "cold_start": "fatrop"},
     "fatrop+jit+prox0": {"solver": "fatrop", "jit": True, "proximal": 0.0},
     "fatrop+jit+prox3e-3": {"solver": "fatrop", "jit": True, "proximal": 3e-3},
+    "fatrop+jit+cvt1e-6": {"solver": "fatrop", "jit": True, "solver_options": {"constr_viol_tol": 1e-6}},
     "ipopt": {"solver": "ipopt"},
 }
 DEFAULT_CONFIGS = ("myopic", "fatrop", "fatrop+jit", "fatrop+jit+circle10", "fatrop+jit+circle6", "ipopt")

@@ -58,6 +58,7 @@ VARIANTS = {
     "today": {},
     "time_left": {"terminal": "time_left"},
     "prox0": {"proximal": 0.0},
+    "cvt1e-6": {"solver_options": {"constr_viol_tol": 1e-6}},
 }
 """Horizon planner settings compared (``RecedingHorizonPlanner`` keyword arguments); ``today`` is the default planner."""
 

@@ -423,7 +423,8 @@ def test_row_weights_move_the_multipliers_not_the_solution(fig1a_state):
     from planner.steering.row_weights import WEIGHT_RANGE, row_weights
 
     scenario, (P, H, S, sensors, priors) = fig1a_state
-    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    # Solved to 1e-6 in the rows (the default stops at fatrop's 1e-4): the solutions compared to 1e-4.
+    planner = RecedingHorizonPlanner(scenario, horizon=20, solver_options={"constr_viol_tol": 1e-6})
     P, H, S, ts, priors = check_plan_inputs(planner.layout, P, H, S, sensors, priors)
     planner._team_sensors_now = ts
     problem, form = planner.problem(ts), planner._form

@@ -93,7 +93,11 @@ STAGEWISE_IPOPT = {**DEFAULT_IPOPT, "mu_strategy": "adaptive"}
 # is (mu_init 1e-2 -> 1e-5: 12 -> 4 iterations on the approach, 36 -> 12 on the circles);
 # zero initial equality multipliers (lam_max ~ 0: fatrop's least-squares estimate is reset)
 # beat the least-squares estimate on the circles (-30 % iterations, +0..1 on the approach);
-# constr_viol_tol 1e-6 with BACKOFF keeps returned points within 1e-6 of the true bounds.
+# constr_viol_tol 1e-4 (fatrop's default; 1e-6 before): the dynamics rows' residual (km) is
+# removed by the polish (states re-rolled from the controls), and an active inequality's weight
+# (its multiplier, row_weights.py) divides its residual; what a returned point must meet is the
+# acceptance check (FEASIBILITY_TOL on the true bounds, after the polish). fig1a 600 steps:
+# 3.88 -> 3.03 iterations per warm approach call, no fallbacks; 3000 steps: 5 fallbacks as with 1e-6.
 # Previous multipliers enter as row weights (row_weights.py). With them, fig1a 3000 steps (total
 # iterations; these: 23 099): mu_init 1e-6 43 360, 1e-4 32 524, lam_max 1e3 47 780, bound_push
 # 1e-2 24 533. tiny_step_tol (replayed calls): <= 1e-4 the same iterations, 1e-3+ 1.6-2.3x.
@@ -102,7 +106,7 @@ STAGEWISE_FATROP = {
     "tol": 1e-4,
     "tol_acceptable": 1e-3,
     "acceptable_iter": 3,
-    "constr_viol_tol": 1e-6,
+    "constr_viol_tol": 1e-4,
     "mu_init": 1e-5,
     "bound_push": 1e-4,
     "bound_frac": 1e-4,
@@ -115,7 +119,7 @@ STAGEWISE_FATROP = {
 # multiplier at 1 (it takes no dual warm start), which is then a small multiplier of the row.
 INEQUALITY_SCALE = 100.0
 # Inequalities are tightened by this much (scaled rows) for the solver, so that a point within
-# the solver's constr_viol_tol of its bounds meets the true ones (with room for the polish).
+# 1e-6 of the bounds it was given meets the true ones (with room for the polish).
 BACKOFF = 2e-6
 
 # fatrop's IpSolverReturnFlag, in its order (stats()["fatrop"]["return_flag"]).

@@ -20,10 +20,13 @@ variants already in the file are kept, the same ones replaced) and prints markdo
 Usage::
 
     .venv/bin/python benchmarks/bench_lookahead.py [--steps 2000] [--seeds 0 1] [--scenarios lookahead_bunched ...]
-        [--variants today time_left] [--workers 2] [--save out/lookahead] [--table-only]
+        [--variants today time_left prox0 cvt1e-6] [--workers 2] [--save out/lookahead] [--table-only]
 
-Horizon runs take 25-100 ms a step on two shared cores (fatrop, H = 20): all shipped
-scenarios, one seed, 2000 steps, about an hour with two workers.
+Variants (:data:`VARIANTS`): ``today`` the default planner, ``time_left`` its terminal
+weighted by the time left, ``prox0`` without the proximal term of the warm solves,
+``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``. Horizon runs take 2-50 ms a step
+on two shared cores (fatrop, H = 20, no JIT): all shipped scenarios, one seed, 2000 steps,
+about 10 minutes with two workers (dynamic12, 12 UAVs, is most of it).
 """
 
 from __future__ import annotations

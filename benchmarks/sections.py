@@ -469,6 +469,8 @@ def _problem_in_force(hp, ts):
 
 # fatrop's own timers (stats()["fatrop"]), per solve: search direction (the Riccati recursion), callbacks, the rest.
 FATROP_TIMERS = ("compute_sd_time", "eval_hess_time", "eval_jac_time", "eval_grad_time", "eval_obj_time", "eval_cv_time", "initialization_time")
+# The NLP callbacks (CasADi's names) of fatrop's evaluation timers.
+FATROP_EVALS = {"hess_l": "hess", "jac_g": "jac", "grad_f": "grad", "f": "obj", "g": "cv"}
 
 
 def _record_calls(hp):
@@ -485,8 +487,11 @@ def _record_calls(hp):
         plan = method(hp, P, H, S, ts, priors)
         problem = _problem_in_force(hp, ts)
         st = _solver_stats(hp, problem)
-        evals = {k[len("t_wall_nlp_"):]: float(v) for k, v in st.items() if k.startswith("t_wall_nlp_")}
         timers = {k: float(v) for k, v in st.get("fatrop", {}).items() if k in FATROP_TIMERS or k == "time_total"}
+        if timers:  # fatrop's own per-solve timers: CasADi's t_wall_nlp_* of a buffered solver add up over all its calls
+            evals = {name: timers.get(f"eval_{key}_time", 0.0) for name, key in FATROP_EVALS.items()}
+        else:
+            evals = {k[len("t_wall_nlp_"):]: float(v) for k, v in st.items() if k.startswith("t_wall_nlp_")}
         rebuilt = hp.builds > builds
         calls.append({"args": (P.copy(), H.copy(), S.copy(), ts, priors.copy()), "plan": plan, "evals": evals, "fatrop": timers,
                       "rebuilt": rebuilt, "build_s": problem.build_time if rebuilt else 0.0,

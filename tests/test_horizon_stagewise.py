@@ -490,7 +490,7 @@ def test_the_proximal_term_is_rho_over_two_times_the_turns_moved_and_is_left_out
     assert np.abs(half).max() > 5 * np.abs(with_term).max()
 
 
-def test_warm_fatrop_solves_take_the_proximal_weight_and_cold_ones_none(fig1a_state):
+def test_every_fatrop_solve_takes_the_proximal_weight(fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
     planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop", proximal=2e-3)
     assert RecedingHorizonPlanner(scenario, horizon=20).proximal == 1e-3
@@ -505,7 +505,7 @@ def test_warm_fatrop_solves_take_the_proximal_weight_and_cold_ones_none(fig1a_st
     for _ in range(2):
         plan = planner.plan(P, H, S, sensors, priors)
         P, H = plan.positions, plan.headings
-    assert seen == [0.0, 2e-3] and plan.warm_started and not plan.fallback
+    assert seen == [2e-3, 2e-3] and plan.warm_started and not plan.fallback  # the cold start (fatrop here) and the warm one
 
 
 def test_a_cold_plan_that_fatrop_never_returns_from_is_solved():
@@ -529,6 +529,12 @@ plan = planner.plan(r.positions[k], r.headings[k], r.estimates[k], sensors, fim_
 print(plan.success, plan.solver, plan.fallback)
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "ipopt", "False"]
+    # fatrop itself returns there with the proximal term (without it, proximal=0, it never did
+    # within 60 s): it accepts nothing from that start, and the rescue's IPOPT plans.
+    cold = code.replace('ipopt_options={"max_wall_time": 5.0}', 'ipopt_options={"max_wall_time": 5.0}, cold_start="fatrop"')
+    done = subprocess.run([sys.executable, "-c", cold], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["True", "ipopt", "False"]
 

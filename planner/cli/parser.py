@@ -190,7 +190,7 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
                         help="solver of the horizon's cold starts with --solver fatrop: IPOPT on the lifted NLP, "
                              "or fatrop (default: ipopt)")
     parser.add_argument("--proximal", type=_nonnegative_float, default=None, metavar="W",
-                        help="weight of the proximal term on the turns in fatrop's warm solves, per rad^2; 0 turns it off "
+                        help="weight of the proximal term on the turns in fatrop's solves, per rad^2; 0 turns it off "
                              "(default: 1e-3)")
     parser.add_argument("--terminal", choices=("fixed", "time_left"), default="fixed",
                         help="what the horizon's final node counts for the rest of the mission: three spans of measurements, "

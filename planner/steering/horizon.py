@@ -190,11 +190,12 @@ class RecedingHorizonPlanner:
         fatrop's inertia correction without end (fatrop 1.1.8; README, "When things go
         wrong"); IPOPT bounds its time and has a feasibility restoration.
     proximal : float, optional
-        fatrop only: a warm solve minimises ``proximal / 2 * |u - u_start|^2`` besides the
-        objective (``u``: the node turns, rad; ``u_start``: the shifted previous plan's), which
-        bounds its steps along the NLP's nearly flat directions (default
-        :data:`~planner.steering.horizon_settings.DEFAULT_PROXIMAL`; 0: none). Plans report the
-        objective without it.
+        fatrop only: a fatrop solve minimises ``proximal / 2 * |u - u_start|^2`` besides the
+        objective (``u``: the node turns, rad; ``u_start``: its start's, the shifted previous
+        plan or the myopic rollout), which bounds its steps along the NLP's nearly flat
+        directions (default :data:`~planner.steering.horizon_settings.DEFAULT_PROXIMAL`; 0:
+        none). Not the relaxed retry of the rescue, whose start is one to move away from.
+        Plans report the objective without it.
     """
 
     def __init__(
@@ -466,7 +467,7 @@ class RecedingHorizonPlanner:
             if cold.accepted:
                 form, problem, solver, out = self._lifted, lifted, "ipopt", cold
         if cold is None or not cold.accepted:
-            out = form.solve(problem, x0, lam_x0, lam_g0, p, proximal=self.proximal if warm else 0.0)
+            out = form.solve(problem, x0, lam_x0, lam_g0, p, proximal=self.proximal)
             self.jit_used = out.jit
             if cold is not None:  # IPOPT's cold solve failed: fatrop's from the same start follows
                 log.info("cold IPOPT solve failed (%s); fatrop: %s", cold.status, out.status)
@@ -519,7 +520,7 @@ class RecedingHorizonPlanner:
         fatrop's), and the form, problem and solver name of the plan. ``ipopt_failed``: IPOPT
         already failed from this start (a cold start), so it is not asked again.
         """
-        relaxed = form.solve(problem, x0, None, None, p, relax=True)
+        relaxed = form.solve(problem, x0, None, None, p, relax=True)  # no proximal term: its start is one to leave
         if relaxed.status != NOTHING_TO_RELAX:
             relaxed.status, relaxed.iterations, relaxed.solver_time = (f"{out.status}; relaxed: {relaxed.status}", relaxed.iterations + out.iterations,
                                                                        relaxed.solver_time + out.solver_time)

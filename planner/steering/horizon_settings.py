@@ -21,7 +21,7 @@ COLD_STARTS = ("ipopt", "fatrop")
 """Which solver takes a cold start of ``solver="fatrop"`` (``cold_start``)."""
 
 DEFAULT_PROXIMAL = 1e-3
-"""The proximal weight of fatrop's warm solves (``proximal``), per rad^2 of node turn."""
+"""The proximal weight of fatrop's solves (``proximal``), per rad^2 of node turn."""
 
 TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
@@ -52,7 +52,7 @@ class HorizonSettings:
     cold_start : str
         The solver of a cold start: ``"ipopt"`` (the default with either solver) or ``"fatrop"``.
     proximal : float
-        The proximal weight of warm fatrop solves (:data:`DEFAULT_PROXIMAL` where not given;
+        The proximal weight of fatrop's solves (:data:`DEFAULT_PROXIMAL` where not given;
         0 with IPOPT).
     arguments : dict
         The keyword arguments as given (``constraint_set`` with its default filled in): what

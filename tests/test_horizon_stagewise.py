@@ -333,6 +333,31 @@ def test_jit_falls_back_silently_without_a_compiler(monkeypatch, fig1a_state):
     assert not plan.jit and not planner.jit_used
 
 
+def test_the_compiled_objective_and_rows_are_the_virtual_machines(monkeypatch, tmp_path):
+    """With JIT, the polish and the start's objective read the compiled nlp_f / nlp_g (unit weights, no
+    proximal term): the same numbers as the NLP's own functions in the virtual machine."""
+    if jit_module.compiler_available() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("UAVPLAN_JIT_CACHE", str(tmp_path))
+    scenario = close_scenario(("SC", "SC", "AOA"), distance=5600.0)
+    planner = RecedingHorizonPlanner(scenario, horizon=2, jit=True, cold_start="fatrop")
+    P, H, S, sensors = _start(scenario)
+    P, H, S, ts, priors = check_plan_inputs(planner.layout, P, H, S, sensors, None)
+    planner._team_sensors_now = ts
+    problem = planner.problem(ts)
+    problem.solver("fatrop", planner._form.options)
+    assert problem.jit_used("fatrop")
+    p = planner._parameters(P, H, S, priors)
+    x = planner._form.start(problem, P, H, S, ts, p, warm=False)[0]
+    x = x + np.random.default_rng(0).normal(0.0, 1e-3, x.size)  # off the dynamics: every row non-trivial
+    objective, rows = problem.objective_and_rows(x, p, "fatrop")
+    want_f, want_g = problem.evaluate(x, p)
+    assert objective == pytest.approx(float(want_f), rel=1e-12, abs=1e-12)
+    np.testing.assert_allclose(rows, np.array(want_g).ravel(), rtol=1e-12, atol=1e-12)
+    assert problem.objective_value(x, p, "fatrop") == pytest.approx(float(want_f), rel=1e-12, abs=1e-12)
+    assert problem.objective_and_rows(x, p)[0] == pytest.approx(float(want_f), rel=1e-12, abs=1e-12)  # the VM path
+
+
 def test_circle_horizon_plans_fewer_nodes_while_circling():
     scenario = close_scenario(("SC", "SC", "AOA"), distance=5600.0)
     planner = RecedingHorizonPlanner(scenario, horizon=12, circle_horizon=4, circle_distance=1000.0)

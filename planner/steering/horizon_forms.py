@@ -206,8 +206,8 @@ class StagewiseForm:
             violation = np.inf
         if violation > FEASIBILITY_TOL:
             x = problem.polish(x, p)  # states re-rolled from the controls: the dynamics hold exactly
-            f, g = problem.evaluate(x, p)
-            objective, violation = float(f), violation_of(np.array(g).ravel(), problem, x, lbx, ubx, bounds)
+            objective, g = problem.objective_and_rows(x, p, "fatrop")
+            violation = violation_of(g, problem, x, lbx, ubx, bounds)
         initial_objective = problem.objective_value(x0, p, "fatrop")
         feasible = violation <= FEASIBILITY_TOL and np.isfinite(objective)
         # The start's violation, evaluated only where a decision needs it (most solves end

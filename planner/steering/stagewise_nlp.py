@@ -299,14 +299,33 @@ class StagewiseNLP:
 
     def objective_value(self, x, p, solver: str | None = None) -> float:
         """The objective at ``x``, through solver ``solver``'s compiled ``nlp_f`` where JIT is in use."""
-        lib = self.jit_libraries.get(solver) if solver is not None else None
-        if lib is not None:
-            f = self.solvers.get(("external", lib))
-            if f is None:
-                f = self.solvers[("external", lib)] = ca.external("nlp_f", lib)
-            p = np.concatenate([p, np.ones(self.n_g), np.zeros(2 * self.control_index.size)]) if solver == "fatrop" else p  # unit row weights, no proximal term
-            return -float(self._kernel(("external", lib), f)(x, p)[0].item())
+        external = self._external(solver, "nlp_f")
+        if external is not None:
+            return -float(external(x, self._solver_p(p, solver))[0].item())
         return float(self._kernel("objective", self.objective)(x, p)[0].item())
+
+    def objective_and_rows(self, x, p, solver: str | None = None) -> tuple[float, np.ndarray]:
+        """``(objective, g)`` at ``x`` (the rows unweighted), through solver ``solver``'s compiled ``nlp_f`` and ``nlp_g`` where JIT is in use."""
+        f, g = self._external(solver, "nlp_f"), self._external(solver, "nlp_g")
+        if f is not None and g is not None:
+            ps = self._solver_p(p, solver)
+            return -float(f(x, ps)[0].item()), g(x, ps)[0]
+        objective, rows = self._kernel("evaluate", self.evaluate)(x, p)
+        return float(np.asarray(objective).item()), np.asarray(rows).ravel()
+
+    def _external(self, solver: str | None, name: str) -> BufferedFunction | None:
+        """Callback ``name`` of solver ``solver``'s compiled library, through buffers (None without JIT)."""
+        lib = self.jit_libraries.get(solver) if solver is not None else None
+        if lib is None:
+            return None
+        f = self.solvers.get(("external", lib, name))
+        if f is None:
+            f = self.solvers[("external", lib, name)] = ca.external(name, lib)
+        return self._kernel(("external", lib, name), f)
+
+    def _solver_p(self, p, solver: str | None) -> np.ndarray:
+        """``p`` as solver ``solver``'s NLP takes it: fatrop's with unit row weights and no proximal term (f and g as unweighted)."""
+        return np.concatenate([p, np.ones(self.n_g), np.zeros(2 * self.control_index.size)]) if solver == "fatrop" else p
 
     def _kernel(self, name, function: ca.Function) -> BufferedFunction:
         """``function`` called through buffers (:class:`~planner._kernel.BufferedFunction`), one per thread."""
@@ -354,7 +373,7 @@ class StagewiseNLP:
 
     def violation(self, x, p, lbx=None, ubx=None, bounds=None) -> float:
         """Largest violation of the true bounds (or of ``bounds``, ``(lbg, ubg)``) at ``x``, in the units of ``_build``'s rows."""
-        return violation_of(np.array(self.constraints(x, p)).ravel(), self, x, lbx, ubx, bounds)
+        return violation_of(self._kernel("constraints", self.constraints)(x, p)[0], self, x, lbx, ubx, bounds)
 
 
 @lru_cache(maxsize=32)

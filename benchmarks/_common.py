@@ -239,7 +239,8 @@ def profile(fn, n: int = 1, top: int = 15, sort: str = "tottime") -> str:
     text = "\n".join(ln for ln in lines[start:] if ln.strip())
     for p in sorted({p for p in sys.path if p and "site-packages" in p}, key=len, reverse=True):
         text = text.replace(p + "/", "")
-    return text.replace(str(ROOT) + "/", "").replace(sys.prefix + "/", "")
+    # The standard library's own path (sys.base_prefix: the interpreter the venv was made from) too.
+    return text.replace(str(ROOT) + "/", "").replace(sys.prefix + "/", "").replace(sys.base_prefix + "/", "")
 
 
 # --------------------------------------------------------------------------- scenarios

@@ -46,7 +46,7 @@ from .horizon_certify import certified, first_node_only, myopic_step
 from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
-from .horizon_settings import TERMINALS, horizon_settings
+from .horizon_settings import TERMINALS, horizon_settings, terminal_count
 from .kinematics import keep_out_step, wrap_angle
 from .myopic import MyopicPlanner
 from .nlp_geometry import geometry_of
@@ -365,13 +365,7 @@ class RecedingHorizonPlanner:
         takes after the planned span (``steps_left``: those it has left from the current
         state, ``steps - k`` at index ``k`` of a run of ``steps``).
         """
-        if self.terminal == "fixed":
-            return self.terminal_steps if self._fixed_terminal else 3.0 * self.span
-        if steps_left is None:
-            raise ValueError("terminal='time_left' needs the steps left in the mission: plan(..., steps_left=N)")
-        if isinstance(steps_left, bool) or not isinstance(steps_left, (int, np.integer)) or steps_left < 0:
-            raise ValueError(f"steps_left must be a whole number >= 0, got {steps_left!r}")
-        return float(max(int(steps_left) - self.span, 0))
+        return terminal_count(self.terminal, self.terminal_steps if self._fixed_terminal else None, self.span, steps_left)
 
     def plan(self, uav_positions, uav_headings, emitter_estimates, sensors, fim_prior=None, steps_left=None) -> HorizonPlan:
         """Plan H steps for every UAV and return the first, certified by the safety layer.

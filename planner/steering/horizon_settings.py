@@ -147,3 +147,18 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
         terminal=terminal, cold_start=cold_start, proximal=weight, arguments=arguments,
     )
+
+
+def terminal_count(terminal: str, terminal_steps: float | None, span: int, steps_left=None) -> float:
+    """The terminal parameter ``M`` of :meth:`~planner.steering.horizon.RecedingHorizonPlanner.terminal_count`.
+
+    ``terminal_steps`` None: three spans (``terminal="fixed"``); ``steps_left`` is checked
+    (a whole number >= 0) where ``terminal="time_left"`` needs it.
+    """
+    if terminal == "fixed":
+        return terminal_steps if terminal_steps is not None else 3.0 * span
+    if steps_left is None:
+        raise ValueError("terminal='time_left' needs the steps left in the mission: plan(..., steps_left=N)")
+    if isinstance(steps_left, bool) or not isinstance(steps_left, (int, np.integer)) or steps_left < 0:
+        raise ValueError(f"steps_left must be a whole number >= 0, got {steps_left!r}")
+    return float(max(int(steps_left) - span, 0))

@@ -68,7 +68,6 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from models.fim import hybrid_fim_sx
 from models.objective import range_force_sx, soft_factors_sx
 
 from .._kernel import BufferedFunction
@@ -78,6 +77,7 @@ from .nlp_geometry import geometry_rows
 from .nlp_parameters import Rows, parameter_symbols
 from .row_weights import weighted_nlp
 from .stagewise_bounds import tightened, violation_of
+from .stagewise_dynamics import StageDynamics
 
 log = logging.getLogger(__name__)
 
@@ -448,7 +448,7 @@ def build_stagewise(
 
     u = [ca.SX.sym(f"turn_{k}", U) for k in range(H)]
     s = [ca.SX.sym(f"state_{j + 1}", NS) for j in range(H)]
-    dynamics = _Dynamics(sym, team_sensors, blocks, rows, U)
+    dynamics = StageDynamics(sym, team_sensors, blocks, rows, U)
     state0 = dynamics.state0()
 
     rows_of = _PathRows(sym, dynamics, S, team_of, keep_uavs, sep_pairs, escape_pairs, inflation, counts, nofly_smoothing)
@@ -495,50 +495,6 @@ def build_stagewise(
     log.info("built stage-wise horizon NLP (U=%d, H=%d, %d variables, %d constraints) in %.2f s",
              U, H, problem.n_x, problem.n_g, problem.build_time)
     return problem
-
-
-class _Dynamics:
-    """The stage-wise NLP's dynamics: a node's state (positions, headings, information gathered) from the last.
-
-    A state is ``(X, Y, PSI, INFO)``: east and north positions (km) and headings of every UAV,
-    then each team's normalised information entries ``(a, b, c)`` gathered before the node.
-    """
-
-    def __init__(self, sym, team_sensors, blocks, rows, U: int):
-        self.sym, self.team_sensors, self.blocks, self.rows, self.U = sym, team_sensors, blocks, rows, U
-        self.N = len(team_sensors)
-
-    def split(self, state):
-        U = self.U
-        return state[:U], state[U : 2 * U], state[2 * U : 3 * U], state[3 * U :]
-
-    def fim_entries(self, X, Y, i):
-        """Team ``i``'s normalised FIM entries at positions ``X, Y`` (km)."""
-        sym = self.sym
-        P_m = KM * ca.horzcat(X, Y)[self.rows[i], :]
-        F = hybrid_fim_sx(P_m, sym.S_m[i, :].T, sym.noise, self.team_sensors[i])
-        return ca.vertcat(F[0, 0], F[0, 1], F[1, 1]) / sym.scales[i]
-
-    def state0(self) -> tuple:
-        """The current state, of the parameters: positions, headings and the prior's normalised entries."""
-        sym = self.sym
-        priors, scales = sym.priors, sym.scales
-        prior_entries = ca.vertcat(*[ca.vertcat(priors[0, 2 * i], priors[0, 2 * i + 1], priors[1, 2 * i + 1]) / scales[i] for i in range(self.N)])
-        return (sym.p0[:, 0], sym.p0[:, 1], sym.psi0, prior_entries)
-
-    def __call__(self, k, prev, uk):
-        """The state after node ``k`` (0-based) of ``prev`` and the node's turn ``uk``: an exact arc of m chords."""
-        X, Y, PSI, INFO = prev
-        step = self.sym.step
-        m = int(self.blocks[k])
-        rate = uk / m
-        Xn = X + step * sum(ca.cos(PSI + q * rate) for q in range(1, m + 1))
-        Yn = Y + step * sum(ca.sin(PSI + q * rate) for q in range(1, m + 1))
-        if k == 0:
-            INFOn = INFO
-        else:
-            INFOn = INFO + int(self.blocks[k - 1]) * ca.vertcat(*[self.fim_entries(X, Y, i) for i in range(self.N)])
-        return ca.vertcat(Xn, Yn, PSI + uk, INFOn)
 
 
 class _PathRows:

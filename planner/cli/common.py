@@ -287,7 +287,10 @@ def _horizon_options(args) -> dict:
         raise UsageError("--cold-start fatrop and --proximal apply to --solver fatrop")
     options = dict(solver=solver, jit=bool(getattr(args, "jit", False)), circle_horizon=circle, terminal=getattr(args, "terminal", "fixed"))
     # Only where asked for, so that a campaign's options (its identity on resume) read as before.
-    options.update({"cold_start": cold} if cold != "ipopt" else {}, **({"proximal": proximal} if proximal is not None else {}))
+    if cold != "ipopt":
+        options["cold_start"] = cold
+    if proximal is not None:
+        options["proximal"] = proximal
     return options
 
 

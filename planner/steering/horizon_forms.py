@@ -189,7 +189,7 @@ class StagewiseForm:
         t1 = time.perf_counter()
         controls = problem.control_index.ravel()
         u_start, rho = np.asarray(x0, dtype=float).ravel()[controls], np.full(controls.size, float(proximal))
-        x, f, g, _, lam_g, _ = solver(x0, np.concatenate([p, weights, u_start, rho]), lbx, ubx, lbg * weights, ubg * weights)
+        x, f, g, _, lam_g, _ = solver(x0, problem.solver_parameters(p, weights, u_start, rho), lbx, ubx, lbg * weights, ubg * weights)
         f = f - 0.5 * float(rho @ (x[controls] - u_start) ** 2)  # the objective without the proximal term
         solver_time = time.perf_counter() - t1
         g, lam_g = g / weights, lam_g * weights  # the unweighted rows and their multipliers

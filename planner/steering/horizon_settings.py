@@ -127,7 +127,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
     else:
         weight = as_float("proximal", proximal, nonnegative=True)
         if solver != "fatrop" and weight != 0.0:
-            raise ValueError(f"proximal applies to solver='fatrop' (IPOPT's warm starts take its multipliers), got {proximal!r}")
+            raise ValueError(f"proximal applies to solver='fatrop' (the lifted NLP has no proximal term), got {proximal!r}")
     arguments = dict(horizon=horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient,
                      min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,

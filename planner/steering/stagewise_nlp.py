@@ -301,14 +301,14 @@ class StagewiseNLP:
         """The objective at ``x``, through solver ``solver``'s compiled ``nlp_f`` where JIT is in use."""
         external = self._external(solver, "nlp_f")
         if external is not None:
-            return -float(external(x, self._solver_p(p, solver))[0].item())
+            return -float(external(x, self.solver_parameters(p) if solver == "fatrop" else p)[0].item())
         return float(self._kernel("objective", self.objective)(x, p)[0].item())
 
     def objective_and_rows(self, x, p, solver: str | None = None) -> tuple[float, np.ndarray]:
         """``(objective, g)`` at ``x`` (the rows unweighted), through solver ``solver``'s compiled ``nlp_f`` and ``nlp_g`` where JIT is in use."""
         f, g = self._external(solver, "nlp_f"), self._external(solver, "nlp_g")
         if f is not None and g is not None:
-            ps = self._solver_p(p, solver)
+            ps = self.solver_parameters(p) if solver == "fatrop" else p
             return -float(f(x, ps)[0].item()), g(x, ps)[0]
         objective, rows = self._kernel("evaluate", self.evaluate)(x, p)
         return float(np.asarray(objective).item()), np.asarray(rows).ravel()
@@ -323,9 +323,14 @@ class StagewiseNLP:
             f = self.solvers[("external", lib, name)] = ca.external(name, lib)
         return self._kernel(("external", lib, name), f)
 
-    def _solver_p(self, p, solver: str | None) -> np.ndarray:
-        """``p`` as solver ``solver``'s NLP takes it: fatrop's with unit row weights and no proximal term (f and g as unweighted)."""
-        return np.concatenate([p, np.ones(self.n_g), np.zeros(2 * self.control_index.size)]) if solver == "fatrop" else p
+    def solver_parameters(self, p, weights=None, u_start=None, rho=None) -> np.ndarray:
+        """``p`` as fatrop's NLP (:func:`~planner.steering.row_weights.weighted_nlp`) takes it: then the row weights, the reference turns and the proximal weights.
+
+        Defaults: unit weights and no proximal term, at which its ``f`` and ``g`` are this NLP's.
+        """
+        n = self.control_index.size
+        return np.concatenate([p, np.ones(self.n_g) if weights is None else weights, np.zeros(n) if u_start is None else u_start,
+                               np.zeros(n) if rho is None else rho])
 
     def _kernel(self, name, function: ca.Function) -> BufferedFunction:
         """``function`` called through buffers (:class:`~planner._kernel.BufferedFunction`), one per thread."""

@@ -486,7 +486,10 @@ def _record_calls(hp):
         builds = hp.builds
         plan = method(hp, P, H, S, ts, priors)
         problem = _problem_in_force(hp, ts)
-        st = _solver_stats(hp, problem)
+        # A plan IPOPT made (the default cold start, a rescue) has no fatrop statistics of its
+        # own; before fatrop's first solve, asking for them raises (the planner took that for
+        # a failed solve and fell back, so the first call recorded was the second).
+        st = _solver_stats(hp, problem) if getattr(plan, "solver", hp.solver) == hp.solver else {}
         timers = {k: float(v) for k, v in st.get("fatrop", {}).items() if k in FATROP_TIMERS or k == "time_total"}
         if timers:  # fatrop's own per-solve timers: CasADi's t_wall_nlp_* of a buffered solver add up over all its calls
             evals = {name: timers.get(f"eval_{key}_time", 0.0) for name, key in FATROP_EVALS.items()}
@@ -518,6 +521,11 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
     problem_call = time.perf_counter() - t0
     cached = hp.builds == builds0
     solver_creation = _create_solver(hp, problem)  # fatrop creates its solver at the first solve: not in the cold call
+    # The lifted NLP of the cold IPOPT start (built on first use, as the NLP above): not in the cold call either.
+    t0 = time.perf_counter()
+    if hp._lifted is not None:
+        hp._lifted.problem(ts0, hp._constraints or hp._all_constraints())
+    lifted_build = time.perf_counter() - t0
     calls = _record_calls(hp)
     simulate(scn, steps=steps, mode="horizon", seed=0, planner=hp)
     plans = [c["plan"] for c in calls]
@@ -557,6 +565,7 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
         "steps": steps,
         "build_s": problem.build_time,
         "solver_creation_s": solver_creation,
+        "lifted_build_s": lifted_build,
         "build_cached_before": cached,
         "problem_call_s": problem_call,
         "n_x": problem.n_x,
@@ -666,6 +675,7 @@ def section_horizon(cfg) -> dict:
                      f"ratio cold/warm {(case['cold_s']['median'] or float('nan')) / w['median']:.1f}x"),
             row(S_, f"{tag}: NLP build (all constraints)", case["build_s"], "s",
                 note=f"{case['n_x']} variables, {case['n_g']} constraints; solver creation {case['solver_creation_s']:.2f} s; "
+                     f"the cold start's lifted NLP (IPOPT) {case.get('lifted_build_s', 0.0):.2f} s; "
                      f"the run's first NLP: {case['first_call_n_x']} / {case['first_call_n_g']}; blocks {case['blocks']} (span {case['span_steps']} steps)"
                      + ("; built earlier in this process" if case["build_cached_before"] else "")),
         ]

@@ -83,6 +83,10 @@ CONFIGS = {
     "fatrop+jit+prox0": {"solver": "fatrop", "jit": True, "proximal": 0.0},
     "fatrop+jit+prox3e-3": {"solver": "fatrop", "jit": True, "proximal": 3e-3},
     "fatrop+jit+cvt1e-6": {"solver": "fatrop", "jit": True, "solver_options": {"constr_viol_tol": 1e-6}},
+    # Looser stopping rules (measured and not taken, README): fatrop's tol 3e-3 instead of 1e-4, with
+    # and without max_iter 10, for every fatrop solve.
+    "fatrop+jit+tol3e-3": {"solver": "fatrop", "jit": True, "solver_options": {"tol": 3e-3}},
+    "fatrop+jit+tol3e-3+mi10": {"solver": "fatrop", "jit": True, "solver_options": {"tol": 3e-3, "max_iter": 10}},
     "ipopt": {"solver": "ipopt"},
 }
 DEFAULT_CONFIGS = ("myopic", "fatrop", "fatrop+jit", "fatrop+jit+circle10", "fatrop+jit+circle6", "ipopt")

@@ -252,6 +252,17 @@ def scenario(name: str):
     return load_scenario(SCENARIOS / name)
 
 
+def lifted_problem(hp, team_sensors):
+    """``hp``'s lifted NLP (IPOPT's, for its cold starts and rescue), built now where it was not; None where the planner has none.
+
+    The planner builds it at its first use; a benchmark builds it beforehand so that the first
+    call times the solve, not the build.
+    """
+    if hp._lifted is None:
+        return None
+    return hp._lifted.problem(tuple(team_sensors), hp._constraints or hp._all_constraints())
+
+
 SYNTHETIC_COMBOS = [("SC", "SC", "AOA"), ("TDOA", "TDOA", "AOA"), ("AOA",) * 3, ("SC",) * 3, ("TDOA",) * 3]
 
 

@@ -69,7 +69,7 @@ if str(HERE.parent) not in sys.path:
     sys.path.insert(1, str(HERE.parent))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-from _common import atomic_write_json, load_average, machine_info, scenario, stats, team_sensors  # noqa: E402
+from _common import atomic_write_json, lifted_problem, load_average, machine_info, scenario, stats, team_sensors  # noqa: E402
 
 DEFAULT_OUT = HERE / "results_horizon.json"
 SCENARIOS = {"fig1a": "fig1a_sc_sc.toml", "fig1e": "fig1e_mixed.toml"}
@@ -180,9 +180,9 @@ def prebuild(hp, scn) -> dict:
             entry["solver_s"] = time.perf_counter() - t0
             entry["jit_used"] = problem.jit_used("fatrop")
             entry["jit_compiled"] = bool(_cache_files(cache) - before)
-        if hp._lifted is not None:
-            t0 = time.perf_counter()
-            lifted = hp._lifted.problem(ts, hp._constraints or hp._all_constraints())
+        t0 = time.perf_counter()
+        lifted = lifted_problem(hp, ts)
+        if lifted is not None:
             entry["rescue_problem_s"] = time.perf_counter() - t0
             entry["rescue_build_s"] = float(lifted.build_time)
         out["structures"].append(entry)

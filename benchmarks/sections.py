@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 import numpy_baseline as nb
-from _common import flat_sensors, interleaved, load_average, profile, row, scenario, stats, synthetic_scenario, team_sensors
+from _common import flat_sensors, interleaved, lifted_problem, load_average, profile, row, scenario, stats, synthetic_scenario, team_sensors
 
 US, MS = 1e-6, 1e-3
 
@@ -523,8 +523,7 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
     solver_creation = _create_solver(hp, problem)  # fatrop creates its solver at the first solve: not in the cold call
     # The lifted NLP of the cold IPOPT start (built on first use, as the NLP above): not in the cold call either.
     t0 = time.perf_counter()
-    if hp._lifted is not None:
-        hp._lifted.problem(ts0, hp._constraints or hp._all_constraints())
+    lifted_problem(hp, ts0)
     lifted_build = time.perf_counter() - t0
     calls = _record_calls(hp)
     simulate(scn, steps=steps, mode="horizon", seed=0, planner=hp)

@@ -15,11 +15,7 @@ from .horizon_nlp import KM
 
 
 class StageDynamics:
-    """The stage-wise NLP's dynamics: a node's state (positions, headings, information gathered) from the last.
-
-    A state is ``(X, Y, PSI, INFO)``: east and north positions (km) and headings of every UAV,
-    then each team's normalised information entries ``(a, b, c)`` gathered before the node.
-    """
+    """The stage-wise NLP's dynamics (the state and the arcs of the module's docstring) for one structure."""
 
     def __init__(self, sym, team_sensors, blocks, rows, U: int):
         self.sym, self.team_sensors, self.blocks, self.rows, self.U = sym, team_sensors, blocks, rows, U

@@ -263,6 +263,13 @@ def lifted_problem(hp, team_sensors):
     return hp._lifted.problem(tuple(team_sensors), hp._constraints or hp._all_constraints())
 
 
+def call_parts(hp, team_sensors) -> list:
+    """``(planner, team_sensors)`` of every NLP solve in ``hp``'s last call: ``hp``'s own, or each team planner's where the call planned the teams apart."""
+    if hp.planned_apart:
+        return [(child, (team_sensors[i],)) for i, child in enumerate(hp.team_planners())]
+    return [(hp, team_sensors)]
+
+
 SYNTHETIC_COMBOS = [("SC", "SC", "AOA"), ("TDOA", "TDOA", "AOA"), ("AOA",) * 3, ("SC",) * 3, ("TDOA",) * 3]
 
 

@@ -69,7 +69,7 @@ if str(HERE.parent) not in sys.path:
     sys.path.insert(1, str(HERE.parent))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-from _common import atomic_write_json, lifted_problem, load_average, machine_info, scenario, stats, team_sensors  # noqa: E402
+from _common import atomic_write_json, call_parts, lifted_problem, load_average, machine_info, scenario, stats, team_sensors  # noqa: E402
 
 DEFAULT_OUT = HERE / "results_horizon.json"
 SCENARIOS = {"fig1a": "fig1a_sc_sc.toml", "fig1e": "fig1e_mixed.toml"}
@@ -77,6 +77,7 @@ CONFIGS = {
     "myopic": None,
     "fatrop": {"solver": "fatrop"},
     "fatrop+jit": {"solver": "fatrop", "jit": True},
+    "fatrop+jit+joint": {"solver": "fatrop", "jit": True, "split_teams": False},  # one NLP for both teams always (before split_teams)
     "fatrop+jit+circle10": {"solver": "fatrop", "jit": True, "circle_horizon": 10},
     "fatrop+jit+circle6": {"solver": "fatrop", "jit": True, "circle_horizon": 6},
     "fatrop+jit+cold-fatrop": {"solver": "fatrop", "jit": True, "cold_start": "fatrop"},
@@ -187,6 +188,9 @@ def prebuild(hp, scn) -> dict:
             entry["rescue_build_s"] = float(lifted.build_time)
         out["structures"].append(entry)
     hp.reset()
+    for i, child in enumerate(hp.team_planners()):  # split_teams: each team's NLPs too
+        for entry in prebuild(child, child.scenario)["structures"]:
+            out["structures"].append({**entry, "label": f"team {i + 1} {entry['label']}"})
     return out
 
 
@@ -208,10 +212,11 @@ def record_calls(hp) -> list:
         plan = method(hp, P, H, S, ts, priors)
         built = _build_counts() > misses
         if hp.solver == "fatrop":
-            problem = hp._form.problem(ts, hp._constraints)
-            n = len(problem.solvers)
-            built = built or n > solvers.get(id(problem), n)
-            solvers[id(problem)] = n
+            for planner, parts_ts in call_parts(hp, ts):
+                problem = planner._form.problem(parts_ts, planner._constraints)
+                n = len(problem.solvers)
+                built = built or n > solvers.get(id(problem), n)
+                solvers[id(problem)] = n
         calls.append({"warm": bool(plan.warm_started), "built": bool(built), "nodes": int(plan.nodes), "solver": plan.solver,
                       "jit": bool(plan.jit)})
         return plan

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 import numpy_baseline as nb
-from _common import flat_sensors, interleaved, lifted_problem, load_average, profile, row, scenario, stats, synthetic_scenario, team_sensors
+from _common import call_parts, flat_sensors, interleaved, lifted_problem, load_average, profile, row, scenario, stats, synthetic_scenario, team_sensors
 
 US, MS = 1e-6, 1e-3
 
@@ -473,6 +473,25 @@ FATROP_TIMERS = ("compute_sd_time", "eval_hess_time", "eval_jac_time", "eval_gra
 FATROP_EVALS = {"hess_l": "hess", "jac_g": "jac", "grad_f": "grad", "f": "obj", "g": "cv"}
 
 
+def _builds(hp) -> int:
+    """NLPs ``hp`` and its team planners have built."""
+    return hp.builds + sum(t.builds for t in hp.team_planners())
+
+
+def _call_timers(planner, problem, plan) -> tuple[dict, dict]:
+    """``(evals, fatrop timers)`` of ``planner``'s last solve on ``problem``, s."""
+    # A plan IPOPT made (the default cold start, a rescue) has no fatrop statistics of its
+    # own; before fatrop's first solve, asking for them raises (the planner took that for
+    # a failed solve and fell back, so the first call recorded was the second).
+    st = _solver_stats(planner, problem) if getattr(plan, "solver", planner.solver) == planner.solver else {}
+    timers = {k: float(v) for k, v in st.get("fatrop", {}).items() if k in FATROP_TIMERS or k == "time_total"}
+    if timers:  # fatrop's own per-solve timers: CasADi's t_wall_nlp_* of a buffered solver add up over all its calls
+        evals = {name: timers.get(f"eval_{key}_time", 0.0) for name, key in FATROP_EVALS.items()}
+    else:
+        evals = {k[len("t_wall_nlp_"):]: float(v) for k, v in st.items() if k.startswith("t_wall_nlp_")}
+    return evals, timers
+
+
 def _record_calls(hp):
     """Make ``hp._plan`` record every call (inputs, plan, the solver's callback times and fatrop's timers, NLP rebuilds); returns the list.
 
@@ -483,22 +502,23 @@ def _record_calls(hp):
     method = type(hp)._plan
 
     def _plan(P, H, S, ts, priors):
-        builds = hp.builds
+        builds = _builds(hp)
         plan = method(hp, P, H, S, ts, priors)
-        problem = _problem_in_force(hp, ts)
-        # A plan IPOPT made (the default cold start, a rescue) has no fatrop statistics of its
-        # own; before fatrop's first solve, asking for them raises (the planner took that for
-        # a failed solve and fell back, so the first call recorded was the second).
-        st = _solver_stats(hp, problem) if getattr(plan, "solver", hp.solver) == hp.solver else {}
-        timers = {k: float(v) for k, v in st.get("fatrop", {}).items() if k in FATROP_TIMERS or k == "time_total"}
-        if timers:  # fatrop's own per-solve timers: CasADi's t_wall_nlp_* of a buffered solver add up over all its calls
-            evals = {name: timers.get(f"eval_{key}_time", 0.0) for name, key in FATROP_EVALS.items()}
-        else:
-            evals = {k[len("t_wall_nlp_"):]: float(v) for k, v in st.items() if k.startswith("t_wall_nlp_")}
-        rebuilt = hp.builds > builds
+        # Where the call planned the teams apart (split_teams), each team planner solved its own NLP:
+        # their timers add up, and the sizes are the largest team NLP's.
+        evals, timers, build_s, sizes = {}, {}, 0.0, []
+        rebuilt = _builds(hp) > builds
+        for planner, part_ts in call_parts(hp, ts):
+            problem = _problem_in_force(planner, part_ts)
+            e, t = _call_timers(planner, problem, plan)
+            for total, part in ((evals, e), (timers, t)):
+                for k, v in part.items():
+                    total[k] = total.get(k, 0.0) + v
+            build_s += problem.build_time if rebuilt else 0.0
+            sizes.append((problem.n_x, problem.n_g))
+        n_x, n_g = max(sizes)
         calls.append({"args": (P.copy(), H.copy(), S.copy(), ts, priors.copy()), "plan": plan, "evals": evals, "fatrop": timers,
-                      "rebuilt": rebuilt, "build_s": problem.build_time if rebuilt else 0.0,
-                      "n_x": problem.n_x, "n_g": problem.n_g})
+                      "rebuilt": rebuilt, "build_s": build_s, "n_x": n_x, "n_g": n_g})
         return plan
 
     hp._plan = _plan
@@ -525,6 +545,11 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
     t0 = time.perf_counter()
     lifted_problem(hp, ts0)
     lifted_build = time.perf_counter() - t0
+    for i, team in enumerate(hp.team_planners()):  # split_teams: the teams' own NLPs, built beforehand too
+        solver_creation += _create_solver(team, team.problem((ts0[i],)))
+        t0 = time.perf_counter()
+        lifted_problem(team, (ts0[i],))
+        lifted_build += time.perf_counter() - t0
     calls = _record_calls(hp)
     simulate(scn, steps=steps, mode="horizon", seed=0, planner=hp)
     plans = [c["plan"] for c in calls]

@@ -77,13 +77,19 @@ def test_both_forms_are_the_same_nlp_at_the_same_point(fig1a_state):
 
 def test_fatrop_detects_the_stage_structure(fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
-    planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop")
+    planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop", split_teams=False)
     plan = planner.plan(P, H, S, sensors, fim_prior=priors)
     assert plan.success and plan.solver == "fatrop" and plan.nodes == 20
     stats = planner.problem(planner._team_sensors_now).solver_stats("fatrop", sw.STAGEWISE_FATROP)
     assert stats["N"] == 20
     assert list(stats["nx"]) == [6] + [24] * 20  # 3 U + 3 N states per node
     assert list(stats["nu"]) == [0] + [6] * 19 + [0]
+    # Planned apart (the teams are some 30 km apart here), each team's NLP has its own stages.
+    split = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop")
+    assert split.plan(P, H, S, sensors, fim_prior=priors).success and split.planned_apart
+    for team in split.team_planners():
+        stats = team.problem(team._team_sensors_now).solver_stats("fatrop", sw.STAGEWISE_FATROP)
+        assert list(stats["nx"]) == [3] + [12] * 20 and list(stats["nu"]) == [0] + [3] * 19 + [0]
 
 
 def test_fatrop_and_ipopt_find_the_same_plan(fig1a_state):
@@ -517,7 +523,7 @@ def test_the_proximal_term_is_rho_over_two_times_the_turns_moved_and_is_left_out
 
 def test_every_fatrop_solve_takes_the_proximal_weight(fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
-    planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop", proximal=2e-3)
+    planner = RecedingHorizonPlanner(scenario, horizon=20, cold_start="fatrop", proximal=2e-3, split_teams=False)
     assert RecedingHorizonPlanner(scenario, horizon=20).proximal == 1e-3
     assert RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt").proximal == 0.0
     seen, solve = [], planner._form.solve

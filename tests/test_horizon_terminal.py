@@ -141,5 +141,7 @@ def test_the_closed_loop_tells_the_planner_the_steps_left():
     planner = Recording(scenario, horizon=4, terminal="time_left")
     simulate(scenario, steps=5, seed=0, planner=planner)
     span = planner.span
-    assert seen == [(n, float(max(n - span, 0))) for n in (5, 4, 3, 2, 1)]
+    # The teams are far apart: each call is planned by the two team planners (of the same class), told the same.
+    assert planner.planned_apart
+    assert seen == [(n, float(max(n - span, 0))) for n in (5, 4, 3, 2, 1) for _ in range(3)]
     assert planner.for_scenario(scenario).terminal == "time_left"

@@ -47,6 +47,7 @@ from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
+from .horizon_split import TeamSplit
 from .kinematics import keep_out_step, wrap_angle
 from .myopic import MyopicPlanner
 from .nlp_geometry import geometry_of
@@ -196,6 +197,14 @@ class RecedingHorizonPlanner:
         directions (default :data:`~planner.steering.horizon_settings.DEFAULT_PROXIMAL`; 0:
         none). Not the relaxed retry of the rescue, whose start is one to move away from.
         Plans report the objective without it.
+    split_teams : bool
+        Plan each team with its own NLP while no separation row can couple two teams (every
+        pair of UAVs of different teams more than three planned reaches apart beyond
+        ``min_separation``; together again within two): the same plans to the solvers'
+        tolerance at a fraction of the cost (:mod:`~planner.steering.horizon_split`). A
+        split plan's iterations and solver times add up over the teams, its status is
+        theirs (named where they differ), and it falls back where any team's does.
+        ``False``: one NLP for every team always.
     """
 
     def __init__(
@@ -220,6 +229,7 @@ class RecedingHorizonPlanner:
         rescue: bool = True,
         cold_start: str = "ipopt",
         proximal: float | None = None,
+        split_teams: bool = True,
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
@@ -227,7 +237,7 @@ class RecedingHorizonPlanner:
             scenario, horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient, min_separation=min_separation,
             hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
             ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
-            rescue=rescue, cold_start=cold_start, proximal=proximal,
+            rescue=rescue, cold_start=cold_start, proximal=proximal, split_teams=split_teams,
         )
         self.scenario = scenario
         self._settings = settings.arguments
@@ -262,6 +272,8 @@ class RecedingHorizonPlanner:
         self._team_sensors_now = None
         self.builds = 0
         self.jit_used = False  # the last solve ran compiled callbacks
+        self.split_teams = settings.split_teams
+        self._split = TeamSplit(self) if self.split_teams and self.layout.n_teams > 1 else None
 
     def for_scenario(self, scenario) -> "RecedingHorizonPlanner":
         """A planner of the same settings for another scenario (the closed loop's re-plans after a UAV is lost)."""
@@ -286,15 +298,30 @@ class RecedingHorizonPlanner:
         gap = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
         return bool(np.all(gap <= self.circle_distance))
 
+    def team_planners(self) -> list:
+        """The per-team planners of ``split_teams`` (built now where they were not); ``[]`` where the planner never splits."""
+        if self._split is None:
+            return []
+        return [self._split.team_planner(i) for i in range(self.layout.n_teams)]
+
+    @property
+    def planned_apart(self) -> bool:
+        """The last call planned each team with its own NLP (``split_teams``)."""
+        return self._split is not None and self._split.active
+
     def discard_plan(self) -> None:
         """The last plan was not flown (its first step failed certification): do not warm-start from it."""
         self._previous = None
+        if self._split is not None:
+            self._split.discard_plans()
 
     def reset(self) -> None:
         """Forget the previous solution: the next call starts cold from the myopic rollout."""
         self._previous = None
         self._constraints = None
         self._use(self._full)
+        if self._split is not None:
+            self._split.reset()
 
     def problem(self, team_sensors, constraints=None):
         """The compiled NLP for one sensor pattern and constraint set (built on first use, then cached).
@@ -436,6 +463,9 @@ class RecedingHorizonPlanner:
 
     def _plan(self, P, headings, S, team_sensors, priors, steps_left=None) -> HorizonPlan:
         t0 = time.perf_counter()
+        if self._split is not None and self._split.applies(P):
+            plan = self._split.plan(P, headings, S, team_sensors, priors, steps_left=steps_left)
+            return replace(plan, solve_time=time.perf_counter() - t0)
         self._steps_left = steps_left
         if self._reduced is not None:
             self._use(self._reduced if self.circling(P, S) else self._full)

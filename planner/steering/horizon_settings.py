@@ -54,6 +54,9 @@ class HorizonSettings:
     proximal : float
         The proximal weight of fatrop's solves (:data:`DEFAULT_PROXIMAL` where not given;
         0 with IPOPT).
+    split_teams : bool
+        Plan each team with its own NLP while the teams are far apart
+        (:mod:`~planner.steering.horizon_split`).
     arguments : dict
         The keyword arguments as given (``constraint_set`` with its default filled in): what
         :meth:`~planner.steering.horizon.RecedingHorizonPlanner.for_scenario` passes on.
@@ -75,6 +78,7 @@ class HorizonSettings:
     terminal: str
     cold_start: str
     proximal: float
+    split_teams: bool
     arguments: dict
 
 
@@ -101,14 +105,15 @@ def _check_blocks(blocks, horizon: int) -> tuple:
 
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
                      terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start,
-                     proximal=None) -> HorizonSettings:
+                     proximal=None, split_teams=True) -> HorizonSettings:
     """Check the planner's options (raising on the first bad one) and fill in their defaults."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     separation = scenario.min_separation if min_separation is None else as_float("min_separation", min_separation, nonnegative=True)
-    _check_flags(solver_options, ipopt_options, hard_threats=hard_threats, warm_start=warm_start, jit=jit, rescue=rescue)
+    _check_flags(solver_options, ipopt_options, hard_threats=hard_threats, warm_start=warm_start, jit=jit, rescue=rescue,
+                 split_teams=split_teams)
     if terminal not in TERMINALS:
         raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
     if terminal == "time_left" and terminal_steps is not None:
@@ -132,7 +137,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
                      min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
                      circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue,
-                     cold_start=cold_start, proximal=proximal)
+                     cold_start=cold_start, proximal=proximal, split_teams=split_teams)
     full = _check_blocks(blocks, int(horizon))
     circle_blocks = None
     if circle_horizon is not None:
@@ -145,7 +150,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         horizon=int(horizon), solver=solver, jit=bool(jit), min_separation=separation, constraint_set=constraint_set, blocks=full,
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
-        terminal=terminal, cold_start=cold_start, proximal=weight, arguments=arguments,
+        terminal=terminal, cold_start=cold_start, proximal=weight, split_teams=bool(split_teams), arguments=arguments,
     )
 
 

@@ -8,7 +8,8 @@ recorded before the closed loop was split into stages (issue 10), with the soft 
 The horizon runs were re-recorded when the horizon planner changed by design (issue 12: the
 stage-wise NLP solved by fatrop, node 1's escape circles, the keep-out rows relaxed to what
 the loiter circles keep; again for fatrop's rows weighted by the previous multipliers; again
-for the proximal term of fatrop's warm solves and its constraint tolerance 1e-4):
+for the proximal term of fatrop's warm solves and its constraint tolerance 1e-4; again for
+each team planned by its own NLP while the teams are far apart, ``split_teams``):
 ``python tests/data/golden/record.py --horizon`` re-records them alone.
 """
 

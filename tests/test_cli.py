@@ -691,7 +691,11 @@ def test_run_horizon_with_the_solver_options(tmp_path):
                    "--cold-start", "fatrop", "--proximal", "0", "--out", str(tmp_path / "cf"), "-q")
     assert proc.returncode == 0, proc.stderr
     meta = SimulationResult.load(tmp_path / "cf").metadata
-    assert meta["cold_start"] == "fatrop" and meta["proximal"] == 0.0
+    assert meta["cold_start"] == "fatrop" and meta["proximal"] == 0.0 and meta["split_teams"] is True
+    proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4", "--joint",
+                   "--out", str(tmp_path / "jt"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert SimulationResult.load(tmp_path / "jt").metadata["split_teams"] is False
     for extra in (["--cold-start", "fatrop"], ["--proximal", "0.1"]):
         bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "2", "--solver", "ipopt", *extra,
                       "--out", str(tmp_path / "badip"))

@@ -278,7 +278,7 @@ def _report_result(result, label: str) -> list[str]:
 
 def _horizon_options(args) -> dict:
     """The horizon planner's options the command line asks for (``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``,
-    ``--cold-start``, ``--proximal``)."""
+    ``--cold-start``, ``--proximal``, ``--joint``)."""
     circle = getattr(args, "circle_horizon", None)
     if circle is not None and circle > args.horizon:
         raise UsageError(f"--circle-horizon ({circle}) must not exceed --horizon ({args.horizon})")
@@ -291,6 +291,8 @@ def _horizon_options(args) -> dict:
         options["cold_start"] = cold
     if proximal is not None:
         options["proximal"] = proximal
+    if getattr(args, "joint", False):
+        options["split_teams"] = False
     return options
 
 

@@ -192,6 +192,9 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
     parser.add_argument("--proximal", type=_nonnegative_float, default=None, metavar="W",
                         help="weight of the proximal term on the turns in fatrop's solves, per rad^2; 0 turns it off "
                              "(default: 1e-3)")
+    parser.add_argument("--joint", action="store_true",
+                        help="plan every team with one horizon NLP at every step (default: each team with its own while "
+                             "the teams are too far apart for their separation rows to matter)")
     parser.add_argument("--terminal", choices=("fixed", "time_left"), default="fixed",
                         help="what the horizon's final node counts for the rest of the mission: three spans of measurements, "
                              "or the steps the run has left after the span (default: fixed)")

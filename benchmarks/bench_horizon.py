@@ -6,6 +6,8 @@ each configuration of ``--configs``:
 * ``myopic``: :class:`~planner.MyopicPlanner` (the baseline of the wall-time ratio);
 * ``fatrop``: ``RecedingHorizonPlanner(horizon=20)``, callbacks in CasADi's virtual machine;
 * ``fatrop+jit``: the same with compiled callbacks (``jit=True``);
+* ``fatrop+jit+joint``: ``fatrop+jit`` with one NLP for both teams at every step
+  (``split_teams=False``; by default each team has its own while the teams are far apart);
 * ``fatrop+jit+circle10`` / ``fatrop+jit+circle6``: plus ``circle_horizon=10`` / ``6``
   (adaptive effort: fewer nodes while every UAV is within ``circle_distance`` of its circle);
 * ``fatrop+jit+cold-fatrop``: ``fatrop+jit`` with its cold starts by fatrop too

@@ -24,7 +24,8 @@ Usage::
 
 Variants (:data:`VARIANTS`): ``today`` the default planner, ``time_left`` its terminal
 weighted by the time left, ``prox0`` without the proximal term of the warm solves,
-``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``. Horizon runs take 2-50 ms a step
+``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``, ``terminal80`` / ``terminal0`` the final node
+counting 80 / no measurements instead of 240, ``joint`` one NLP for every team (``split_teams=False``). Horizon runs take 2-50 ms a step
 on two shared cores (fatrop, H = 20, no JIT): all shipped scenarios, one seed, 2000 steps,
 about 10 minutes with two workers (dynamic12, 12 UAVs, is most of it).
 """
@@ -62,6 +63,9 @@ VARIANTS = {
     "time_left": {"terminal": "time_left"},
     "prox0": {"proximal": 0.0},
     "cvt1e-6": {"solver_options": {"constr_viol_tol": 1e-6}},
+    "terminal80": {"terminal_steps": 80},
+    "terminal0": {"terminal_steps": 0},
+    "joint": {"split_teams": False},
 }
 """Horizon planner settings compared (``RecedingHorizonPlanner`` keyword arguments); ``today`` is the default planner."""
 

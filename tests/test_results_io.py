@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import os
@@ -12,6 +13,7 @@ import subprocess
 import sys
 import time
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -168,6 +170,16 @@ def test_load_errors(tmp_path):
         load_result(tmp_path)
 
 
+def _content_changed(data: bytes, name: str) -> bool:
+    """The archive ``data`` fails its checks on member ``name`` (bad deflate stream or CRC)."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            archive.read(name)
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError):
+        return True
+    return False
+
+
 def _damage(path: Path, how: str) -> None:
     data = path.read_bytes()
     if how == "empty":
@@ -181,8 +193,14 @@ def _damage(path: Path, how: str) -> None:
             member = max(archive.infolist(), key=lambda info: info.compress_size)
         start = member.header_offset
         name_length, extra_length = struct.unpack("<HH", data[start + 26 : start + 30])
-        flipped = bytearray(data)
-        flipped[start + 30 + name_length + extra_length + member.compress_size // 2] ^= 0x10
+        begin = start + 30 + name_length + extra_length
+        # A flip that leaves the inflated bytes as they were (an unused bit of a Huffman table;
+        # about 1 in 60 runs here) damages nothing: take the first one from the middle on that does.
+        for offset in range(begin + member.compress_size // 2, begin + member.compress_size):
+            flipped = bytearray(data)
+            flipped[offset] ^= 0x10
+            if _content_changed(bytes(flipped), member.filename):
+                break
         path.write_bytes(bytes(flipped))
     elif how == "random bytes":
         path.write_bytes(np.random.default_rng(1).bytes(len(data)))

@@ -68,6 +68,16 @@ def test_split_and_joint_plans_agree(fig1a_state):
         P, H = b.positions, b.headings
 
 
+def test_ipopt_plans_the_teams_apart_too(fig1a_state):
+    scenario, (P, H, S, sensors, priors) = fig1a_state
+    a = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", split_teams=False).plan(P, H, S, sensors, fim_prior=priors)
+    planner = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt")
+    b = planner.plan(P, H, S, sensors, fim_prior=priors)
+    assert planner.planned_apart and a.success and b.success and a.solver == b.solver == "ipopt"
+    assert b.objective == pytest.approx(a.objective, abs=5e-3)
+    assert np.linalg.norm(b.positions - a.positions, axis=1).max() < 5.0
+
+
 def test_the_split_plan_adds_up_the_teams_plans(fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
     split = RecedingHorizonPlanner(scenario, horizon=20)

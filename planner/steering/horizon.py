@@ -43,7 +43,7 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
-from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm
+from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, myopic_rollout
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
@@ -356,30 +356,10 @@ class RecedingHorizonPlanner:
     def _constraint_set(self, P, S) -> tuple:
         """Keep-out and separation constraints of the NLP.
 
-        ``"all"``: every UAV and pair. ``"adaptive"``: those the plan can possibly touch. Over
-        the planned span a UAV moves at most ``span * v T``; a keep-out or a pair that is
-        farther than that (twice that, for a pair) beyond its limit cannot become active. The
-        set in force is kept while it covers what is needed (so it rarely changes and the
-        solver is rarely rebuilt); otherwise it is recomputed with a 50 % reach margin.
+        ``"all"``: every UAV and pair. ``"adaptive"``: those the plan can possibly touch
+        (:func:`_adaptive_constraints`).
         """
-        if self.constraint_set == "all":
-            self._constraints = self._all_constraints()
-            return self._constraints
-        lay = self.layout
-        reach = self._full[3] * lay.step_length
-        radii = (lay.hard_radii + self.myopic.keep_out_margin)[lay.team_of_uav]
-        to_centre = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
-        gaps = np.linalg.norm(P[:, None] - P[None], axis=-1) - self.min_separation
-        pairs = _all_pairs(lay.n_uavs)
-        keep_needed = {j for j in range(lay.n_uavs) if to_centre[j] <= reach}
-        sep_needed = {(a, b) for a, b in pairs if gaps[a, b] <= 2 * reach} if self.min_separation > 0 else set()
-        if self._constraints is not None:
-            keep, sep, _ = self._constraints
-            if keep_needed <= set(keep) and sep_needed <= set(sep):
-                return self._constraints
-        keep = tuple(j for j in range(lay.n_uavs) if to_centre[j] <= 1.5 * reach)
-        sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach) if self.min_separation > 0 else ()
-        self._constraints = (keep, sep, self._escape_pairs(sep))
+        self._constraints = self._all_constraints() if self.constraint_set == "all" else _adaptive_constraints(self, P, S)
         return self._constraints
 
     # ------------------------------------------------------------------ planning
@@ -440,26 +420,8 @@ class RecedingHorizonPlanner:
         return self._vector.with_sides(base, now, sides)
 
     def _rollout(self, P, headings, S, team_sensors) -> np.ndarray:
-        """Per-step headings (span, U) of the myopic planner flown over the horizon, estimates held.
-
-        The first step is the myopic step as the safety layer would fly it (a fallback's
-        step): where the layer turns the myopic heading away, a cold start begins from the
-        admissible one, not from a first node no plan near it can certify.
-        """
-        N = self.layout.n_teams
-        psi = np.zeros((self.span, P.shape[0]))
-        zero = np.zeros((N, 2, 2))
-        for k in range(self.span):
-            step = self.myopic._plan(P, headings, S, team_sensors, zero)
-            new_h, new_p = step.headings, step.positions
-            if k == 0:
-                safe = self.myopic.safety.preview(P, headings, new_h, S, proposed_positions=new_p)
-                new_h, new_p = safe.headings, safe.positions
-            # Unwrapped, so that consecutive headings differ by the turn actually flown.
-            headings = headings + wrap_angle(new_h - headings)
-            P = new_p
-            psi[k] = headings
-        return psi
+        """Per-step headings (span, U) of the myopic planner flown over the horizon (:func:`~planner.steering.horizon_forms.myopic_rollout`)."""
+        return myopic_rollout(self, P, headings, S, team_sensors)
 
     def _plan(self, P, headings, S, team_sensors, priors, steps_left=None) -> HorizonPlan:
         t0 = time.perf_counter()
@@ -581,3 +543,28 @@ class RecedingHorizonPlanner:
             step_length=lay.step_length, max_turn=lay.max_turn, margin=self.myopic.keep_out_margin, commit_band=0.0,
         )
         return new_p, new_h, constrained, np.zeros(lay.n_teams, dtype=bool), trajectory, heading_traj
+
+
+def _adaptive_constraints(planner, P, S) -> tuple:
+    """The keep-outs and pairs of ``constraint_set="adaptive"``: those the plan can possibly touch.
+
+    Over the planned span a UAV moves at most ``span * v T``; a keep-out or a pair that is
+    farther than that (twice that, for a pair) beyond its limit cannot become active. The
+    set in force is kept while it covers what is needed (so it rarely changes and the
+    solver is rarely rebuilt); otherwise it is recomputed with a 50 % reach margin.
+    """
+    lay = planner.layout
+    reach = planner._full[3] * lay.step_length
+    radii = (lay.hard_radii + planner.myopic.keep_out_margin)[lay.team_of_uav]
+    to_centre = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
+    gaps = np.linalg.norm(P[:, None] - P[None], axis=-1) - planner.min_separation
+    pairs = _all_pairs(lay.n_uavs)
+    keep_needed = {j for j in range(lay.n_uavs) if to_centre[j] <= reach}
+    sep_needed = {(a, b) for a, b in pairs if gaps[a, b] <= 2 * reach} if planner.min_separation > 0 else set()
+    if planner._constraints is not None:
+        keep, sep, _ = planner._constraints
+        if keep_needed <= set(keep) and sep_needed <= set(sep):
+            return planner._constraints
+    keep = tuple(j for j in range(lay.n_uavs) if to_centre[j] <= 1.5 * reach)
+    sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach) if planner.min_separation > 0 else ()
+    return keep, sep, planner._escape_pairs(sep)

@@ -51,6 +51,29 @@ class Solution:
     jit: bool = False
 
 
+def myopic_rollout(planner, P, headings, S, team_sensors) -> np.ndarray:
+    """Per-step headings (span, U) of ``planner``'s myopic planner flown over its horizon, estimates held: a cold start.
+
+    The first step is the myopic step as the safety layer would fly it (a fallback's
+    step): where the layer turns the myopic heading away, a cold start begins from the
+    admissible one, not from a first node no plan near it can certify.
+    """
+    myopic = planner.myopic
+    psi = np.zeros((planner.span, P.shape[0]))
+    zero = np.zeros((planner.layout.n_teams, 2, 2))
+    for k in range(planner.span):
+        step = myopic._plan(P, headings, S, team_sensors, zero)
+        new_h, new_p = step.headings, step.positions
+        if k == 0:
+            safe = myopic.safety.preview(P, headings, new_h, S, proposed_positions=new_p)
+            new_h, new_p = safe.headings, safe.positions
+        # Unwrapped, so that consecutive headings differ by the turn actually flown.
+        headings = headings + wrap_angle(new_h - headings)
+        P = new_p
+        psi[k] = headings
+    return psi
+
+
 def _shifted_headings(planner, headings) -> np.ndarray:
     """The previous plan's per-step headings shifted by one step, from the current headings."""
     prev_blocks = planner._previous_blocks or planner.blocks

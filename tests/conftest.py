@@ -36,6 +36,20 @@ def fig1a():
     return load("fig1a_sc_sc.toml")
 
 
+@pytest.fixture(scope="module")
+def fig1a_state():
+    """A state of fig1a 60 steps in (both teams approaching, some 30 km apart), with some information gathered."""
+    import numpy as np
+
+    from planner import simulate
+
+    scenario = load("fig1a_sc_sc.toml")
+    r = simulate(scenario, steps=60, seed=0)
+    k = 60
+    priors = np.stack([np.eye(2) * 1e-6, np.eye(2) * 1e-6])
+    return scenario, (r.positions[k], r.headings[k], r.estimates[k], tuple(kk for t in scenario.teams for kk in t.sensors), priors)
+
+
 @pytest.fixture(scope="session")
 def fig1d():
     return load("fig1d_tdoa_aoa.toml")

@@ -17,20 +17,6 @@ from planner.steering.horizon_nlp import pack, turn_bounds
 from planner.steering.horizon_split import JOIN_WITHIN, SPLIT_FROM, merged
 
 
-@pytest.fixture(scope="module")
-def fig1a_state():
-    """A state of fig1a 60 steps in (the teams some 30 km apart), with some information gathered."""
-    scenario = load("fig1a_sc_sc.toml")
-    r = simulate(scenario, steps=60, seed=0)
-    k = 60
-    priors = np.stack([np.eye(2) * 1e-6, np.eye(2) * 1e-6])
-    return scenario, (r.positions[k], r.headings[k], r.estimates[k], tuple(kk for t in scenario.teams for kk in t.sensors), priors)
-
-
-def _reach(planner) -> float:
-    return planner.span * planner.layout.step_length
-
-
 def test_the_joint_objective_at_a_split_plan_is_the_sum_of_the_teams(fig1a_state):
     """The decomposition is exact, not approximate: the joint NLP evaluated at the split plan's nodes."""
     scenario, (P, H, S, sensors, priors) = fig1a_state
@@ -118,7 +104,7 @@ def test_merged_names_differing_statuses_and_pads_fewer_nodes(fig1a_state):
 def test_the_teams_plan_apart_only_beyond_the_reach_with_hysteresis(fig1a_state):
     scenario, (P, H, S, sensors, priors) = fig1a_state
     planner = RecedingHorizonPlanner(scenario, horizon=20)
-    reach, sep = _reach(planner), planner.min_separation
+    reach, sep = planner.reach, planner.min_separation
     split = planner._split
 
     def at(gap):  # team 2's UAVs moved so that the closest cross-team pair is `gap` beyond min_separation
@@ -157,7 +143,7 @@ def test_teams_crossing_paths_are_planned_together_before_they_meet():
     planner = Recording(scenario, horizon=10)  # 40 s ahead: a shorter reach than H = 20's, the same rule
     r = simulate(scenario, steps=720, seed=0, planner=planner)
     flags, cross = np.array([a for a, _ in apart]), np.array([c for _, c in apart])
-    limit = planner.min_separation + JOIN_WITHIN * _reach(planner)
+    limit = planner.min_separation + JOIN_WITHIN * planner.reach
     assert flags[:100].all() and not flags.all()  # apart at first, together for a while
     assert np.all(cross[flags] > limit)
     P = r.positions

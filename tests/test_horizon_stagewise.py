@@ -28,16 +28,6 @@ def _start(scenario):
     return scenario.uav_positions, scenario.uav_headings, S, sensors
 
 
-@pytest.fixture(scope="module")
-def fig1a_state():
-    """A state of fig1a 60 steps in (both teams approaching), with some information gathered."""
-    scenario = load("fig1a_sc_sc.toml")
-    r = simulate(scenario, steps=60, seed=0)
-    k = 60
-    priors = np.stack([np.eye(2) * 1e-6, np.eye(2) * 1e-6])
-    return scenario, (r.positions[k], r.headings[k], r.estimates[k], tuple(kk for t in scenario.teams for kk in t.sensors), priors)
-
-
 def _margins(g, lbg, ubg):
     """Each row's distance to its bound (positive inside): the stage-wise NLP's scaled rows are these."""
     return np.where(np.isfinite(lbg), g - lbg, ubg - g)

@@ -199,8 +199,8 @@ class RecedingHorizonPlanner:
         Plans report the objective without it.
     split_teams : bool
         Plan each team with its own NLP while no separation row can couple two teams (every
-        pair of UAVs of different teams more than three planned reaches apart beyond
-        ``min_separation``; together again within two): the same plans to the solvers'
+        pair of UAVs of different teams more than ``SPLIT_FROM`` = 2.6 planned reaches apart
+        beyond ``min_separation``; together again within ``JOIN_WITHIN`` = 2.2): the same plans to the solvers'
         tolerance at a fraction of the cost (:mod:`~planner.steering.horizon_split`). A
         split plan's iterations and solver times add up over the teams, its status is
         theirs (named where they differ), and it falls back where any team's does.
@@ -303,6 +303,11 @@ class RecedingHorizonPlanner:
         if self._split is None:
             return []
         return [self._split.team_planner(i) for i in range(self.layout.n_teams)]
+
+    @property
+    def reach(self) -> float:
+        """The farthest a UAV flies over the full horizon (``span * v T`` of ``horizon`` nodes), m."""
+        return self._full[3] * self.layout.step_length
 
     @property
     def planned_apart(self) -> bool:
@@ -554,7 +559,7 @@ def _adaptive_constraints(planner, P, S) -> tuple:
     solver is rarely rebuilt); otherwise it is recomputed with a 50 % reach margin.
     """
     lay = planner.layout
-    reach = planner._full[3] * lay.step_length
+    reach = planner.reach
     radii = (lay.hard_radii + planner.myopic.keep_out_margin)[lay.team_of_uav]
     to_centre = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
     gaps = np.linalg.norm(P[:, None] - P[None], axis=-1) - planner.min_separation

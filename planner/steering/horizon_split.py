@@ -12,7 +12,8 @@ fatrop's Riccati recursion and the callbacks cost much less per iteration, and a
 that has converged stops iterating while the other goes on.
 
 :class:`TeamSplit` decides per call (with hysteresis: the teams plan apart once every
-cross-team gap exceeds three reaches, and together again once one is within two), keeps one
+cross-team gap exceeds :data:`SPLIT_FROM` reaches, and together again once one is within
+:data:`JOIN_WITHIN`), keeps one
 :class:`~planner.steering.horizon.RecedingHorizonPlanner` per team (built on first use, for
 the scenario reduced to that team, the same settings) and merges their plans
 (:func:`merged`). Each team's planner keeps its own warm start; switching between the joint
@@ -21,6 +22,8 @@ caller's safety layer, for every UAV, as a joint plan's is.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -42,7 +45,7 @@ class TeamSplit:
     def applies(self, P) -> bool:
         """Plan the teams apart at positions ``P`` (U, 2)? Updates the state and drops the plans it makes stale."""
         hp = self.planner
-        reach = hp._full[3] * hp.layout.step_length
+        reach = hp.reach
         distances = np.linalg.norm(P[:, None] - P[None], axis=-1)
         gap = float(distances[self._cross].min()) - hp.min_separation
         split = gap > (JOIN_WITHIN if self.active else SPLIT_FROM) * reach
@@ -70,8 +73,7 @@ class TeamSplit:
         for i, sl in enumerate(hp.layout.slices):
             plans.append(self.team_planner(i)._plan(P[sl], headings[sl], S[i : i + 1], (team_sensors[i],), priors[i : i + 1],
                                                     steps_left=steps_left))
-        planners = self.team_planners
-        hp.jit_used = all(p.jit_used for p in planners)
+        hp.jit_used = all(p.jit_used for p in self.team_planners)
         return merged(plans, hp.layout, [t.name for t in hp.scenario.teams])
 
     def discard_plans(self) -> None:
@@ -86,10 +88,6 @@ class TeamSplit:
             if p is not None:
                 p.reset()
 
-    def builds(self) -> int:
-        """NLPs the team planners built."""
-        return sum(p.builds for p in self.team_planners if p is not None)
-
 
 def merged(plans, layout, names):
     """One plan for every UAV from the teams' ``plans`` (in team order).
@@ -100,8 +98,6 @@ def merged(plans, layout, names):
     one); iterations, solver times and objectives add up; the status is the teams' common
     one, else each team's, named. ``solver`` is ``"ipopt"`` if any team's plan is IPOPT's.
     """
-    from dataclasses import replace
-
     U = layout.n_uavs
     nodes = max(p.trajectory.shape[0] for p in plans)
     trajectory = np.full((nodes, U, 2), np.nan)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import load
+from safety_oracles import check_run
 
 from planner import RecedingHorizonPlanner, simulate
 from planner.steering.horizon_nlp import pack, turn_bounds
@@ -148,6 +149,7 @@ def test_teams_crossing_paths_are_planned_together_before_they_meet():
     assert np.all(cross[flags] > limit)
     P = r.positions
     assert np.linalg.norm(P[:, :3, None] - P[:, None, 3:], axis=-1).min() >= scenario.min_separation
+    check_run(r, scenario)  # independent of the safety layer: every pair on the executed chords from the saved positions
     assert np.count_nonzero(r.fallback) <= 5
 
 

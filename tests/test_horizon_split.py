@@ -163,3 +163,96 @@ def test_a_discarded_plan_is_not_warm_started_in_any_team(fig1a_state):
     assert not any(t._previous for t in planner.team_planners())
     third = planner.plan(again.positions, again.headings, S, sensors, fim_prior=priors)
     assert not third.warm_started and third.success
+
+
+def _keep_out_ahead(planner, plan, P, H, S, uav):
+    """Team estimates that put ``uav``'s keep-out circle ahead of its planned step, where the state is safe but the step is not.
+
+    Found with the layer itself (the circle moved out along the step until the current state
+    is safe while the layer still refuses the plan): the test is of what happens next.
+    """
+    layer = planner.myopic.safety
+    team = int(planner.scenario.team_of_uav[uav])
+    radius = planner.scenario.teams[team].hard_radius
+    ahead = (plan.positions[uav] - P[uav]) / np.linalg.norm(plan.positions[uav] - P[uav])
+    for t in np.arange(0.0, 1000.0, 2.0):
+        S_t = S.copy()
+        S_t[team] = plan.positions[uav] + (radius + t) * ahead
+        if layer.state_sides(P, H, S_t) is not None and not layer.admissible(P, H, plan.headings, S_t, proposed_positions=plan.positions, commit=False):
+            return team, S_t
+    raise AssertionError("no such circle")
+
+
+def test_a_split_step_failing_certification_sends_only_the_failing_team_to_the_myopic_step(fig1a_state):
+    """Team 1's step enters its keep-out circle; team 2's plan is flown as planned and keeps its warm start.
+
+    Team 1's certified step is the same as where both teams fail (the teams are ~30 km apart:
+    nothing couples them), and its chord keeps clear of the circle, checked from the
+    positions alone.
+    """
+    from safety_oracles import chord_distance_to_point
+
+    scenario, (P, H, S, flat, priors) = fig1a_state
+    sensors = tuple(tuple(t.sensors) for t in scenario.teams)
+    planner = RecedingHorizonPlanner(scenario, horizon=20)
+    plan = planner._plan(P, H, S, sensors, priors)
+    assert planner.planned_apart and not plan.fallback
+    team, S_bad = _keep_out_ahead(planner, plan, P, H, S, 0)
+    centre = S_bad[team]
+    out = planner.certified(plan, P, H, S_bad, sensors, priors)
+    one, two = scenario.team_slices
+    assert out.fallback and not out.success
+    assert "failed certification, team 1: myopic step" in out.status
+    np.testing.assert_array_equal(out.positions[two], plan.positions[two])
+    np.testing.assert_array_equal(out.trajectory[1:, two], plan.trajectory[1:, two])
+    assert np.isnan(out.trajectory[1:, one]).all()
+    assert not out.unsafe.any()
+    for u in range(one.start, one.stop):
+        assert chord_distance_to_point(P[u], out.positions[u], centre) >= scenario.teams[team].hard_radius
+    t1, t2 = planner.team_planners()
+    assert t1._previous is None and t2._previous is not None  # only team 1 starts afresh
+
+    # Both teams failing: every UAV takes the myopic step; team 1's is the same as above.
+    both = RecedingHorizonPlanner(scenario, horizon=20)
+    plan_b = both._plan(P, H, S, sensors, priors)
+    team_b, S_b = _keep_out_ahead(both, plan_b, P, H, S_bad, 3)
+    S_both = S_bad.copy()
+    S_both[team_b] = S_b[team_b]
+    out_b = both.certified(plan_b, P, H, S_both, sensors, priors)
+    assert out_b.status.endswith("(failed certification: myopic step)")
+    assert all(t._previous is None for t in both.team_planners())
+    np.testing.assert_allclose(out_b.positions[one], out.positions[one], rtol=0, atol=1e-9)
+    assert np.abs(out_b.positions[two] - plan_b.positions[two]).max() > 1.0  # team 2 really changed there
+
+
+def test_the_closed_loop_keeps_the_plan_of_a_team_whose_own_step_passes(monkeypatch):
+    """In a run, a step whose team 1 fails certification: team 2 flies its plan and warm-starts from it; team 1 starts afresh."""
+    from planner.steering.safety import SafetyLayer
+
+    scenario = load("fig1a_sc_sc.toml")
+    admissible = SafetyLayer.admissible
+    seen, teams = [], []
+    k = 4
+
+    def refuse_team_1_at_step_k(self, P, H, proposed, S, active=None, **kw):
+        # The certification of step k refuses whatever includes team 1's UAVs.
+        if len(seen) == k + 1 and (active is None or np.asarray(active)[:3].any()):
+            return False
+        return admissible(self, P, H, proposed, S, active=active, **kw)
+
+    class Recording(RecedingHorizonPlanner):
+        def _plan(self, *args, **kw):
+            plan = super()._plan(*args, **kw)
+            if self.split_teams:  # the parent
+                seen.append(plan)
+            else:  # its team planners (of the same class)
+                teams.append((len(seen), self.scenario.teams[0].name, plan.warm_started))
+            return plan
+
+    monkeypatch.setattr(SafetyLayer, "admissible", refuse_team_1_at_step_k)
+    r = simulate(scenario, steps=8, seed=0, planner=Recording(scenario, horizon=20), mode="horizon")
+    assert r.solver_status[k].endswith("(failed certification, team 1: myopic step)")
+    assert np.flatnonzero(r.fallback).tolist() == [k]
+    np.testing.assert_allclose(r.positions[k + 1, 3:], seen[k].positions[3:], rtol=0, atol=1e-9)  # team 2 as planned
+    assert np.abs(r.positions[k + 1, :3] - seen[k].positions[:3]).max() > 1e-3  # team 1 not
+    assert [(name, warm) for step, name, warm in teams if step == k + 1] == [("team 1", False), ("team 2", True)]

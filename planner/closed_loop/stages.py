@@ -29,6 +29,7 @@ from models.sensors import ANGLE_KINDS, measurement_size, value_kinds
 
 from ..allocation import NoPermissibleCombination, allocate, first_combination
 from ..steering import MyopicPlanner
+from ..steering.horizon_certify import failed_teams, failure_note
 from ..steering.kinematics import keep_out_step
 from .faults import Faults, outlier_offset
 from .state import LoopState, TeamState, lose_uav
@@ -356,36 +357,60 @@ def certify(step: StepPlan, loop: LoopState, faults: Faults, mode: str = "myopic
     The layer (:mod:`planner.steering.safety`) keeps each moving UAV's proposed heading if
     the step is admissible on its chords, and otherwise takes the admissible heading closest
     to it. In horizon mode a first step the layer does not certify is replaced by the
-    myopic step, then certified, and the step says so (``fallback``, ``status``).
+    myopic step (for the teams whose own step fails, where the teams were planned apart:
+    :func:`planner.steering.horizon_certify.failed_teams`), then certified, and the step
+    says so (``fallback``, ``status``).
     """
     layer = loop.safety
     moving = step.planned | step.loitering
     reported, H, S = faults.reported, loop.headings, loop.estimates
     kwargs = dict(active=moving, gps_sigma=faults.gps_sigma)
+    kept = np.zeros(moving.shape, dtype=bool)
     if mode == "horizon" and layer.enforcing and step.planned.any() and not step.fallback:
         if layer.admissible(reported, H, step.headings, S, proposed_positions=step.positions, **kwargs):
             step.unsafe = np.zeros(moving.shape, dtype=bool)
             return step
-        _myopic_instead(step, loop)
+        kept = _myopic_instead(step, loop, faults)
     safe = layer.certify(reported, H, step.headings, S, proposed_positions=step.positions, **kwargs)
+    if kept.any() and safe.changed[kept].any():  # a kept team's step was changed: its plan was not flown
+        ours = np.full(moving.shape, -1)
+        ours[loop.plan_uavs] = loop.planner.layout.team_of_uav
+        loop.planner.discard_plan(np.unique(ours[kept & safe.changed]))
     step.positions[moving] = safe.positions[moving]
     step.headings[moving] = safe.headings[moving]
     step.unsafe = safe.unsafe & moving
     return step
 
 
-def _myopic_instead(step: StepPlan, loop: LoopState) -> None:
-    """The horizon step failed certification: the planned UAVs take the myopic step."""
-    planner = loop.planner
+def _myopic_instead(step: StepPlan, loop: LoopState, faults: Faults) -> np.ndarray:
+    """The horizon step failed certification: the planned UAVs of the failing teams take the myopic step.
+
+    Returns the (U,) UAVs whose planned step is kept (of the teams whose own step passes,
+    where the teams were planned apart).
+    """
+    planner, layer = loop.planner, loop.safety
     P, H, S, kinds, priors = step.planner_args
+    layout, uavs = planner.layout, loop.plan_uavs
+    moving = step.planned | step.loitering
+
+    def alone(i):
+        act = moving.copy()
+        act[uavs[layout.team_of_uav != i]] = False
+        return layer.admissible(faults.reported, loop.headings, step.headings, loop.estimates, active=act, gps_sigma=faults.gps_sigma,
+                                proposed_positions=step.positions, commit=False)
+
+    failed = failed_teams(planner, alone)
+    mine = np.ones(uavs.size, dtype=bool) if failed is None else failed[layout.team_of_uav]
     myopic = planner.myopic._plan(P, H, S, kinds, np.zeros_like(priors))
-    uavs = loop.plan_uavs
-    step.positions[uavs] = myopic.positions
-    step.headings[uavs] = myopic.headings
-    step.keep_out_active[uavs] = myopic.keep_out_active
+    step.positions[uavs[mine]] = myopic.positions[mine]
+    step.headings[uavs[mine]] = myopic.headings[mine]
+    step.keep_out_active[uavs[mine]] = myopic.keep_out_active[mine]
     step.fallback = True
-    step.status = f"{step.status} (failed certification: myopic step)"
-    planner.discard_plan()  # the plan was not flown: warm-start afresh
+    step.status = failure_note(step.status, planner, failed)
+    planner.discard_plan(None if failed is None else np.flatnonzero(failed))  # the plan was not flown: warm-start afresh
+    kept = np.zeros(step.planned.shape, dtype=bool)
+    kept[uavs[~mine]] = True
+    return kept
 
 
 # --------------------------------------------------------------------------------------------

@@ -314,11 +314,15 @@ class RecedingHorizonPlanner:
         """The last call planned each team with its own NLP (``split_teams``)."""
         return self._split is not None and self._split.active
 
-    def discard_plan(self) -> None:
-        """The last plan was not flown (its first step failed certification): do not warm-start from it."""
+    def discard_plan(self, teams=None) -> None:
+        """The last plan was not flown (its first step failed certification): do not warm-start from it.
+
+        ``teams``: where the last plan was made team by team (:attr:`planned_apart`), only
+        these teams' plans (indices) were not flown; default every team's.
+        """
         self._previous = None
         if self._split is not None:
-            self._split.discard_plans()
+            self._split.discard_plans(teams)
 
     def reset(self) -> None:
         """Forget the previous solution: the next call starts cold from the myopic rollout."""

@@ -76,10 +76,10 @@ class TeamSplit:
         hp.jit_used = all(p.jit_used for p in self.team_planners)
         return merged(plans, hp.layout, [t.name for t in hp.scenario.teams])
 
-    def discard_plans(self) -> None:
-        """No team planner warm-starts from its last plan."""
-        for p in self.team_planners:
-            if p is not None:
+    def discard_plans(self, teams=None) -> None:
+        """No team planner (of ``teams``, default all) warm-starts from its last plan."""
+        for i, p in enumerate(self.team_planners):
+            if p is not None and (teams is None or i in teams):
                 p.discard_plan()
 
     def reset(self) -> None:

@@ -156,18 +156,20 @@ class SafetyLayer(Proximity):
         finally:
             self._sides, self._sides_state, self.warned = kept
 
-    def admissible(self, positions, headings, proposed, estimates, active=None, gps_sigma=None, proposed_positions=None) -> bool:
+    def admissible(self, positions, headings, proposed, estimates, active=None, gps_sigma=None, proposed_positions=None,
+                   commit: bool = True) -> bool:
         """Whether the proposed step is admissible as a whole (the horizon planner's certification).
 
-        When it is, the sides that make its new state safe are committed, as by
-        :meth:`certify` (the step is then to be executed as proposed).
+        When it is and ``commit``, the sides that make its new state safe are committed, as by
+        :meth:`certify` (the step is then to be executed as proposed); ``commit=False`` only
+        asks (per-team certification of a split plan, :mod:`planner.steering.horizon_certify`).
         """
         P, H, Psi, S, act, P1 = self._inputs(positions, headings, proposed, estimates, active, proposed_positions)
         if not self.enforcing:
             return not self._keep_out_fails(P[act], P1[act], Psi[act], S, np.flatnonzero(act)).any()
         tiers = self._tiers(P.shape[0], gps_sigma)
         ok, sides = self._admissible(P, H, P1, Psi, S, act, self._near(P, S, act, tiers[0]), tiers)
-        if ok:
+        if ok and commit:
             self._commit(sides, P1, Psi)
         return ok
 

@@ -696,6 +696,11 @@ def test_run_horizon_with_the_solver_options(tmp_path):
                    "--out", str(tmp_path / "jt"), "-q")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "jt").metadata["split_teams"] is False
+    assert SimulationResult.load(tmp_path / "jt").metadata["terminal_allocation"] == "final"
+    proc = uavplan("run", str(SCENARIOS / "fig2_dynamic.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
+                   "--terminal-allocation", "current", "--out", str(tmp_path / "ta"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert SimulationResult.load(tmp_path / "ta").metadata["terminal_allocation"] == "current"
     for extra in (["--cold-start", "fatrop"], ["--proximal", "0.1"]):
         bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "2", "--solver", "ipopt", *extra,
                       "--out", str(tmp_path / "badip"))

@@ -37,8 +37,12 @@ def _log_clear(distance, scale):
     return math.log(-math.expm1(-distance / scale))
 
 
-def expected_objective(scenario, planner, P, S, priors, pos, terminal) -> float:
-    """The objective at node positions ``pos`` (H, U, 2), m, computed here from the models alone."""
+def expected_objective(scenario, planner, P, S, priors, pos, terminal, terminal_sensors=None) -> float:
+    """The objective at node positions ``pos`` (H, U, 2), m, computed here from the models alone.
+
+    ``terminal_sensors``: each team's kinds of the ``terminal`` measurements at the final node
+    (default its own).
+    """
     noise = scenario.noise
     blocks, span = planner.blocks, planner.span
     team_of = scenario.team_of_uav
@@ -56,7 +60,9 @@ def expected_objective(scenario, planner, P, S, priors, pos, terminal) -> float:
         shaping = 0.0
         for j, m in enumerate(blocks):
             Pj = pos[j]
-            info = info + (m + (terminal if j == len(blocks) - 1 else 0)) * hybrid_fim(Pj[own], sensors, S[i], noise)
+            info = info + m * hybrid_fim(Pj[own], sensors, S[i], noise)
+            if j == len(blocks) - 1:
+                info = info + terminal * hybrid_fim(Pj[own], sensors if terminal_sensors is None else terminal_sensors[i], S[i], noise)
             r = np.linalg.norm(Pj[own] - S[i], axis=1) / km
             value = -math.log(np.sum(r ** team.beta))
             for a in own:
@@ -109,6 +115,58 @@ def test_fixed_terminal_is_three_spans_and_ignores_steps_left(fig1e_state):
     want = expected_objective(scenario, planner, P, S, priors, pos, 240)
     assert float(prob.objective(pack(prob, psi, pos, p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
     assert RecedingHorizonPlanner(scenario, horizon=4, terminal_steps=7.0).terminal_count(1000) == 7.0
+
+
+def test_terminal_measurements_of_other_kinds_in_both_forms_against_an_independent_computation(fig1e_state):
+    """Team 1's 240 terminal measurements by TDOA, TDOA, AOA (its nodes' by its own SC, SC, AOA); team 2's by its own."""
+    scenario, state = fig1e_state
+    lifted = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all")
+    stage = RecedingHorizonPlanner(scenario, horizon=20)
+    P, H, S, ts, priors = check_plan_inputs(lifted.layout, *state)
+    terminal = (("TDOA", "TDOA", "AOA"), ts[1])
+    assert terminal[0] != ts[0]
+    for planner in (lifted, stage):
+        planner._team_sensors_now = ts
+    p = lifted._parameters(P, H, S, priors)
+    rollout = lifted._rollout(P, H, S, ts)
+    psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
+    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, terminal)
+    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240), rel=1e-3)  # the kinds matter here
+    prob = lifted.problem(ts, terminal_sensors=terminal)
+    assert float(prob.objective(pack(prob, psi, pos, p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    nlp = stage.problem(ts, terminal_sensors=terminal)
+    assert nlp.structure["terminal_sensors"] == terminal
+    assert float(nlp.objective(nlp.from_nodes(H, rollout[stage._ends], p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+def test_a_dynamic_team_plans_its_terminal_measurements_with_the_allocation_at_the_final_node(fig2):
+    """``terminal_allocation="final"``: eq. (21) at the last plan's final node; ``"current"``: the step's kinds; fixed teams: theirs."""
+    from planner.allocation import allocate
+
+    team = fig2.replace(teams=(fig2.teams[0],), events=())
+    assert team.teams[0].is_dynamic
+    S = np.array([team.teams[0].initial_guess])
+    first = ("SC", "SC", "SC")
+    for setting in ("final", "current"):
+        planner = RecedingHorizonPlanner(team, horizon=20, terminal_allocation=setting)
+        plan = planner.plan(team.uav_positions, team.uav_headings, S, first)
+        assert planner._terminal_now is None  # no plan before the first: the step's kinds
+        planner.plan(plan.positions, plan.headings, S, first)
+        if setting == "current":
+            assert planner._terminal_now is None
+            continue
+        wanted = tuple(allocate(plan.trajectory[-1], S[0], team.noise))
+        assert wanted != first and planner._terminal_now == (wanted,)
+        assert planner._previous_problem.structure.get("terminal_sensors") == planner._terminal_now
+    fixed = load("fig1a_sc_sc.toml")
+    planner = RecedingHorizonPlanner(fixed, horizon=4)
+    S2 = np.array([t.initial_guess for t in fixed.teams])
+    sensors = tuple(k for t in fixed.teams for k in t.sensors)
+    plan = planner.plan(fixed.uav_positions, fixed.uav_headings, S2, sensors)
+    planner.plan(plan.positions, plan.headings, S2, sensors)
+    assert all(t._terminal_now is None for t in planner.team_planners())
+    with pytest.raises(ValueError, match="terminal_allocation must be one of"):
+        RecedingHorizonPlanner(fixed, horizon=4, terminal_allocation="next")
 
 
 def test_time_left_needs_the_steps_left_and_checks_its_arguments():

@@ -278,7 +278,7 @@ def _report_result(result, label: str) -> list[str]:
 
 def _horizon_options(args) -> dict:
     """The horizon planner's options the command line asks for (``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``,
-    ``--cold-start``, ``--proximal``, ``--joint``)."""
+    ``--cold-start``, ``--proximal``, ``--joint``, ``--terminal-allocation``)."""
     circle = getattr(args, "circle_horizon", None)
     if circle is not None and circle > args.horizon:
         raise UsageError(f"--circle-horizon ({circle}) must not exceed --horizon ({args.horizon})")
@@ -293,6 +293,9 @@ def _horizon_options(args) -> dict:
         options["proximal"] = proximal
     if getattr(args, "joint", False):
         options["split_teams"] = False
+    allocation = getattr(args, "terminal_allocation", "final")
+    if allocation != "final":
+        options["terminal_allocation"] = allocation
     return options
 
 

@@ -150,6 +150,7 @@ def simulate(
         "cold_start": getattr(loop.planner, "cold_start", None) if mode == "horizon" else None,
         "proximal": getattr(loop.planner, "proximal", None) if mode == "horizon" else None,
         "split_teams": getattr(loop.planner, "split_teams", None) if mode == "horizon" else None,
+        "terminal_allocation": getattr(loop.planner, "terminal_allocation", None) if mode == "horizon" else None,
         "information": scenario.information,
         "loss": loss,
         "events": [event_to_dict(e) for e in scenario.events],

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
-from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, myopic_rollout
+from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, myopic_rollout, terminal_sensors_of
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
@@ -205,6 +205,11 @@ class RecedingHorizonPlanner:
         split plan's iterations and solver times add up over the teams, its status is
         theirs (named where they differ), and it falls back where any team's does.
         ``False``: one NLP for every team always.
+    terminal_allocation : {"final", "current"}
+        The kinds of a dynamic team's terminal measurements (those the final node stands for
+        beyond its own): ``"final"`` (default), eq. (21)'s allocation at the previous plan's
+        final node, where they would be made (:func:`~planner.steering.horizon_forms.terminal_sensors_of`);
+        ``"current"``, the step's allocation, as every node's. Fixed teams are the same either way.
     """
 
     def __init__(
@@ -230,6 +235,7 @@ class RecedingHorizonPlanner:
         cold_start: str = "ipopt",
         proximal: float | None = None,
         split_teams: bool = True,
+        terminal_allocation: str = "final",
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
@@ -237,7 +243,7 @@ class RecedingHorizonPlanner:
             scenario, horizon, solver=solver, solver_options=solver_options, jit=jit, gradient=gradient, min_separation=min_separation,
             hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
             ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
-            rescue=rescue, cold_start=cold_start, proximal=proximal, split_teams=split_teams,
+            rescue=rescue, cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation,
         )
         self.scenario = scenario
         self._settings = settings.arguments
@@ -269,7 +275,9 @@ class RecedingHorizonPlanner:
         self._previous = None  # ((team_sensors, constraints), x, lam_x, lam_g) of the last accepted solve
         self._previous_problem = self._previous_blocks = self._previous_headings = self._form_of_previous = None
         self._constraints = None  # (keep_uavs, sep_pairs) in force
-        self._team_sensors_now = None
+        self._team_sensors_now = self._terminal_now = None
+        self.terminal_allocation = settings.terminal_allocation
+        self._final_nodes = None  # (U, 2) the final node of the last accepted plan (terminal_allocation="final")
         self.builds = 0
         self.jit_used = False  # the last solve ran compiled callbacks
         self.split_teams = settings.split_teams
@@ -320,25 +328,26 @@ class RecedingHorizonPlanner:
         ``teams``: where the last plan was made team by team (:attr:`planned_apart`), only
         these teams' plans (indices) were not flown; default every team's.
         """
-        self._previous = None
+        self._previous = self._final_nodes = None
         if self._split is not None:
             self._split.discard_plans(teams)
 
     def reset(self) -> None:
         """Forget the previous solution: the next call starts cold from the myopic rollout."""
-        self._previous = None
+        self._previous = self._final_nodes = None
         self._constraints = None
         self._use(self._full)
         if self._split is not None:
             self._split.reset()
 
-    def problem(self, team_sensors, constraints=None):
+    def problem(self, team_sensors, constraints=None, terminal_sensors=None):
         """The compiled NLP for one sensor pattern and constraint set (built on first use, then cached).
 
         ``constraints`` is ``(keep_uavs, sep_pairs, escape_pairs)``: the UAVs whose keep-out
         and the pairs whose separation the NLP constrains, and the pairs whose escape circles
-        it keeps apart at node 1 (default: the set in force, else all). The
-        result is a :class:`~planner.steering.stagewise_nlp.StagewiseNLP` (fatrop) or the
+        it keeps apart at node 1 (default: the set in force, else all);
+        ``terminal_sensors``, each team's kinds of the terminal measurements (default
+        ``team_sensors``). The result is a :class:`~planner.steering.stagewise_nlp.StagewiseNLP` (fatrop) or the
         lifted NLP (IPOPT).
         """
         if constraints is None:
@@ -347,7 +356,7 @@ class RecedingHorizonPlanner:
             constraints = (*constraints, self._escape_pairs(constraints[1]))
         builder = build_stagewise if self.solver == "fatrop" else _build
         info = builder.cache_info()
-        problem = self._form.problem(tuple(team_sensors), constraints)
+        problem = self._form.problem(tuple(team_sensors), constraints, terminal_sensors)
         if builder.cache_info().misses > info.misses:
             self.builds += 1
         return problem
@@ -442,8 +451,9 @@ class RecedingHorizonPlanner:
             self._use(self._reduced if self.circling(P, S) else self._full)
         Hn = self._nodes
         constraints = self._constraint_set(P, S)
-        problem = self.problem(team_sensors, constraints)
-        self._team_sensors_now = team_sensors
+        terminal = terminal_sensors_of(self, team_sensors, S, priors)
+        problem = self.problem(team_sensors, constraints, terminal)
+        self._team_sensors_now, self._terminal_now = team_sensors, terminal
         base, now = self._parameter_base(P, headings, S, priors)
         warm = self.warm_start and self._previous is not None and self._previous[0][1] == constraints
         # The start (rollout, lifted information) does not depend on the sides: they are chosen after it.
@@ -476,8 +486,9 @@ class RecedingHorizonPlanner:
             self._previous_headings = headings.copy()
             self._previous_problem, self._previous_blocks, self._form_of_previous = problem, self.blocks, form
             new_p, new_h, constrained, singular, trajectory, heading_traj = self._executed(form, problem, out.x, P, headings, S)
+            self._final_nodes = trajectory[-1].copy()
         else:
-            self._previous = None
+            self._previous = self._final_nodes = None
             log.info("horizon step fell back to the myopic step: %s", out.status)
             step = myopic_step(self.myopic, P, headings, S, team_sensors, priors)
             new_p, new_h, constrained, singular = step.positions, step.headings, step.keep_out_active, step.singular
@@ -535,7 +546,7 @@ class RecedingHorizonPlanner:
 
     def _lifted_solve(self, team_sensors, constraints, start_psi, start_pos, p):
         """IPOPT on the lifted NLP from the nodes ``(start_psi, start_pos)``, no dual start (a cold start, the rescue): ``(solution, problem)``."""
-        lifted = self._lifted.problem(tuple(team_sensors), constraints)
+        lifted = self._lifted.problem(tuple(team_sensors), constraints, self._terminal_now)
         return self._lifted.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p), lifted
 
     def _executed(self, form, problem, x, P, headings, S):

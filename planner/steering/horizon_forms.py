@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..allocation import allocate
 from .horizon_nlp import _build, _within, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
 from .kinematics import wrap_angle
 from .row_weights import row_weights
@@ -74,6 +75,31 @@ def myopic_rollout(planner, P, headings, S, team_sensors) -> np.ndarray:
     return psi
 
 
+def terminal_sensors_of(planner, team_sensors, S, priors):
+    """Each team's kinds for the final node's terminal measurements, or None where they are the step's.
+
+    ``terminal_allocation="final"``: a dynamic team's are eq. (21)'s allocation
+    (:func:`planner.allocation.allocate`, with the gathered information as its prior in
+    cumulative mode, as the closed loop allocates) at the previous plan's final node, where
+    the measurements the terminal count stands for would be made; a fixed team's, or any
+    team's without a previous plan, are the step's. Sensors that are out are not known here:
+    the closed loop's allocation avoids them, this one does not.
+    """
+    final = planner._final_nodes
+    if planner.terminal_allocation != "final" or final is None:
+        return None
+    scenario = planner.scenario
+    prior = scenario.information == "cumulative"
+    out = [tuple(k) for k in team_sensors]
+    for i, (team, sl) in enumerate(zip(scenario.teams, planner.layout.slices)):
+        if team.is_dynamic and np.all(np.isfinite(final[sl])):
+            try:
+                out[i] = tuple(allocate(final[sl], S[i], scenario.noise, fim_prior=priors[i] if prior else None))
+            except ValueError:  # a node on the estimate: nothing to choose by
+                pass
+    return None if out == [tuple(k) for k in team_sensors] else tuple(out)
+
+
 def _shifted_headings(planner, headings) -> np.ndarray:
     """The previous plan's per-step headings shifted by one step, from the current headings."""
     prev_blocks = planner._previous_blocks or planner.blocks
@@ -96,9 +122,10 @@ class LiftedForm:
     def __init__(self, planner):
         self.planner = planner
 
-    def problem(self, team_sensors, constraints):
+    def problem(self, team_sensors, constraints, terminal_sensors=None):
         pl = self.planner
-        return _build(tuple(team_sensors), pl.layout.threat_centers.shape[0], pl.blocks, pl.geometry_counts, pl._ipopt_items, *constraints)
+        return _build(tuple(team_sensors), pl.layout.threat_centers.shape[0], pl.blocks, pl.geometry_counts, pl._ipopt_items, *constraints,
+                      terminal_sensors=terminal_sensors)
 
     def nodes(self, problem, x):
         return unpack(problem, x)
@@ -162,10 +189,11 @@ class StagewiseForm:
         self.options = dict(solver_options or {})
         self.jit = bool(jit)
 
-    def problem(self, team_sensors, constraints):
+    def problem(self, team_sensors, constraints, terminal_sensors=None):
         pl = self.planner
         return build_stagewise(tuple(team_sensors), pl.blocks, pl.layout.threat_centers.shape[0], keep_uavs=tuple(constraints[0]),
-                               sep_pairs=tuple(constraints[1]), escape_pairs=tuple(constraints[2]), jit=self.jit, inequality_scale=INEQUALITY_SCALE, **dict(pl.geometry_counts))
+                               sep_pairs=tuple(constraints[1]), escape_pairs=tuple(constraints[2]), jit=self.jit, inequality_scale=INEQUALITY_SCALE,
+                               terminal_sensors=terminal_sensors, **dict(pl.geometry_counts))
 
     def nodes(self, problem, x):
         psi, pos, _ = problem.states_of(x)

@@ -95,7 +95,8 @@ class _Problem:
 
 
 @lru_cache(maxsize=64)
-def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_counts: tuple, ipopt_items: tuple, keep_uavs=None, sep_pairs=None, escape_pairs=None) -> _Problem:
+def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_counts: tuple, ipopt_items: tuple, keep_uavs=None, sep_pairs=None, escape_pairs=None,
+           terminal_sensors=None) -> _Problem:
     """Multiple-shooting NLP with the information matrices lifted into variables.
 
     Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
@@ -105,6 +106,8 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
     (``(name, count)`` pairs of :meth:`~planner.steering.nlp_geometry.Geometry.counts`) is the
     capacity of the hard circles, no-fly pieces and operating area, whose geometry is a
     parameter appended to the others (:func:`~planner.steering.nlp_geometry.geometry_rows`).
+    ``terminal_sensors``: each team's kinds for the terminal measurements of the final node
+    (default ``team_sensors``), as :func:`~planner.steering.stagewise_nlp.build_stagewise`.
     """
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
@@ -141,7 +144,10 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         # m measurements, counted at the node (the arc's end); the terminal ones at the last.
         weight = m + (sym.tail if k == Hn - 1 else 0)
         for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, S_m, sym.noise, sym.betas, sym.centers, sym.kappas, sym.rho)):
-            info_sum[i] = info_sum[i] + weight * fim
+            if k == Hn - 1 and terminal_sensors is not None and tuple(terminal_sensors[i]) != tuple(team_sensors[i]):
+                info_sum[i] = info_sum[i] + m * fim + sym.tail * hybrid_fim_sx(KM * Pk[rows[i], :], S_m[i, :].T, sym.noise, terminal_sensors[i])
+            else:
+                info_sum[i] = info_sum[i] + weight * fim
             objective += weights[i] * m * shaping / sum(blocks)
         for block in _clearances(X[k], Y[k], S, sym.radii, team_of, keep_uavs, sep_pairs, sym.min_sep):
             add(block, 1.0, np.inf)

@@ -26,6 +26,10 @@ DEFAULT_PROXIMAL = 1e-3
 TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
+TERMINAL_ALLOCATIONS = ("final", "current")
+"""The kinds of a dynamic team's terminal measurements (``terminal_allocation``): eq. (21) at the
+previous plan's final node, or the step's allocation."""
+
 
 @dataclass(frozen=True)
 class HorizonSettings:
@@ -57,6 +61,8 @@ class HorizonSettings:
     split_teams : bool
         Plan each team with its own NLP while the teams are far apart
         (:mod:`~planner.steering.horizon_split`).
+    terminal_allocation : str
+        One of :data:`TERMINAL_ALLOCATIONS`.
     arguments : dict
         The keyword arguments as given (``constraint_set`` with its default filled in): what
         :meth:`~planner.steering.horizon.RecedingHorizonPlanner.for_scenario` passes on.
@@ -79,6 +85,7 @@ class HorizonSettings:
     cold_start: str
     proximal: float
     split_teams: bool
+    terminal_allocation: str
     arguments: dict
 
 
@@ -105,7 +112,7 @@ def _check_blocks(blocks, horizon: int) -> tuple:
 
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
                      terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start,
-                     proximal=None, split_teams=True) -> HorizonSettings:
+                     proximal=None, split_teams=True, terminal_allocation="final") -> HorizonSettings:
     """Check the planner's options (raising on the first bad one) and fill in their defaults."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
@@ -118,6 +125,8 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
     if terminal == "time_left" and terminal_steps is not None:
         raise ValueError("terminal_steps applies to terminal='fixed'; terminal='time_left' counts the steps left in the mission")
+    if terminal_allocation not in TERMINAL_ALLOCATIONS:
+        raise ValueError(f"terminal_allocation must be one of {TERMINAL_ALLOCATIONS}, got {terminal_allocation!r}")
     if jit and solver != "fatrop":
         raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
     if constraint_set is None:
@@ -137,7 +146,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
                      min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
                      circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue,
-                     cold_start=cold_start, proximal=proximal, split_teams=split_teams)
+                     cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation)
     full = _check_blocks(blocks, int(horizon))
     circle_blocks = None
     if circle_horizon is not None:
@@ -150,7 +159,8 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         horizon=int(horizon), solver=solver, jit=bool(jit), min_separation=separation, constraint_set=constraint_set, blocks=full,
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
-        terminal=terminal, cold_start=cold_start, proximal=weight, split_teams=bool(split_teams), arguments=arguments,
+        terminal=terminal, cold_start=cold_start, proximal=weight, split_teams=bool(split_teams),
+        terminal_allocation=terminal_allocation, arguments=arguments,
     )
 
 

@@ -25,11 +25,11 @@ class StageDynamics:
         U = self.U
         return state[:U], state[U : 2 * U], state[2 * U : 3 * U], state[3 * U :]
 
-    def fim_entries(self, X, Y, i):
-        """Team ``i``'s normalised FIM entries at positions ``X, Y`` (km)."""
+    def fim_entries(self, X, Y, i, sensors=None):
+        """Team ``i``'s normalised FIM entries at positions ``X, Y`` (km), of its kinds or of ``sensors``."""
         sym = self.sym
         P_m = KM * ca.horzcat(X, Y)[self.rows[i], :]
-        F = hybrid_fim_sx(P_m, sym.S_m[i, :].T, sym.noise, self.team_sensors[i])
+        F = hybrid_fim_sx(P_m, sym.S_m[i, :].T, sym.noise, self.team_sensors[i] if sensors is None else sensors)
         return ca.vertcat(F[0, 0], F[0, 1], F[1, 1]) / sym.scales[i]
 
     def state0(self) -> tuple:

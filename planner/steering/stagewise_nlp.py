@@ -399,6 +399,7 @@ def build_stagewise(
     jit: bool = False,
     inequality_scale: float = INEQUALITY_SCALE,
     control_scale: float = 1.0,
+    terminal_sensors: tuple | None = None,
 ) -> StagewiseNLP:
     """Build (once per structure) the stage-wise horizon NLP.
 
@@ -426,6 +427,9 @@ def build_stagewise(
     jit : bool
         Compile the callbacks (cached on disk, :func:`jit_cache_dir`); falls back to the
         virtual machine where no compiler works (see :meth:`StagewiseNLP.jit_used`).
+    terminal_sensors : tuple of tuple of str, optional
+        Each team's kinds for the measurements the final node stands for beyond its own
+        (the terminal count); default ``team_sensors``.
 
     Returns
     -------
@@ -458,7 +462,7 @@ def build_stagewise(
 
     rows_of = _PathRows(sym, dynamics, S, team_of, keep_uavs, sep_pairs, escape_pairs, inflation, counts, nofly_smoothing)
     collected, dyn_rows, path_rows, smooth_rows = rows_of.collect(state0, u, s, inequality_scale, control_scale)
-    objective, finals = _stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N)
+    objective, finals = _stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N, terminal_sensors)
 
     x = ca.vertcat(*[ca.vertcat(u[k], s[k]) for k in range(H)])
     g = ca.vertcat(*collected.g)
@@ -472,6 +476,8 @@ def build_stagewise(
                  "sep_pairs": sep_pairs, "escape_pairs": escape_pairs, "n_circles": n_circles, "n_nofly": n_nofly,
                  "nofly_edges": nofly_edges, "n_area": n_area, "area_edges": area_edges, "nofly_smoothing": nofly_smoothing,
                  "inequality_scale": inequality_scale, "control_scale": control_scale}
+    if terminal_sensors is not None:
+        structure["terminal_sensors"] = terminal_sensors
     problem = StagewiseNLP(
         nlp=nlp,
         objective=ca.Function("horizon_stagewise_objective", [x, p], [objective], ["x", "p"], ["objective"]),
@@ -545,8 +551,12 @@ class _PathRows:
         return np.concatenate(idx) if idx else np.zeros(0, dtype=int)
 
 
-def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int) -> tuple:
-    """The objective (to maximise) of node states ``s``, and each team's final information entries."""
+def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int, terminal_sensors=None) -> tuple:
+    """The objective (to maximise) of node states ``s``, and each team's final information entries.
+
+    The final node counts its own ``m`` measurements and the terminal ones, of each team's
+    kinds, or the terminal ones of ``terminal_sensors`` where a team's differ.
+    """
     span, H = int(sum(blocks)), len(blocks)
     objective = ca.SX(0)
     finals = []
@@ -562,7 +572,11 @@ def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int) -> t
             objective += sym.weights[i] * m * shaping / span
         if j == H - 1:
             for i in range(N):
-                final = INFO[3 * i : 3 * i + 3] + (m + sym.tail) * dynamics.fim_entries(X, Y, i)
+                own = tuple(dynamics.team_sensors[i])
+                if terminal_sensors is None or tuple(terminal_sensors[i]) == own:
+                    final = INFO[3 * i : 3 * i + 3] + (m + sym.tail) * dynamics.fim_entries(X, Y, i)
+                else:
+                    final = INFO[3 * i : 3 * i + 3] + m * dynamics.fim_entries(X, Y, i) + sym.tail * dynamics.fim_entries(X, Y, i, terminal_sensors[i])
                 finals.append(final)
                 objective += ca.log(final[0] * final[2] - final[1] ** 2)
     return objective, finals

@@ -9,7 +9,10 @@ The horizon runs were re-recorded when the horizon planner changed by design (is
 stage-wise NLP solved by fatrop, node 1's escape circles, the keep-out rows relaxed to what
 the loiter circles keep; again for fatrop's rows weighted by the previous multipliers; again
 for the proximal term of fatrop's warm solves and its constraint tolerance 1e-4; again for
-each team planned by its own NLP while the teams are far apart, ``split_teams``):
+each team planned by its own NLP while the teams are far apart, ``split_teams``; and
+``fig2_dynamic_horizon`` alone for a dynamic team's terminal measurements of eq. (21)'s
+allocation at the final node, ``terminal_allocation="final"``, which leaves fixed teams as
+they were):
 ``python tests/data/golden/record.py --horizon`` re-records them alone.
 """
 

@@ -24,8 +24,8 @@ Usage::
 
 Variants (:data:`VARIANTS`): ``today`` the default planner, ``time_left`` its terminal
 weighted by the time left, ``prox0`` without the proximal term of the warm solves,
-``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``, ``terminal80`` / ``terminal0`` the final node
-counting 80 / no measurements instead of 240, ``joint`` one NLP for every team (``split_teams=False``), ``ipopt-adaptive`` IPOPT's cold starts and
+``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``, ``terminal80`` / ``terminal0`` / ``terminal480`` / ``terminal960`` the final node
+counting 80 / no / 480 / 960 measurements instead of 240, ``joint`` one NLP for every team (``split_teams=False``), ``ipopt-adaptive`` IPOPT's cold starts and
 rescues with ``mu_strategy = "adaptive"``, ``alloc-current`` a dynamic team's terminal measurements of the step's
 allocation (``terminal_allocation="current"``, the planner before 2026-12-20) instead of eq. (21)'s at the final node. Horizon runs take 2-50 ms a step
 on two shared cores (fatrop, H = 20, no JIT): all shipped scenarios, one seed, 2000 steps,
@@ -67,6 +67,8 @@ VARIANTS = {
     "cvt1e-6": {"solver_options": {"constr_viol_tol": 1e-6}},
     "terminal80": {"terminal_steps": 80},
     "terminal0": {"terminal_steps": 0},
+    "terminal480": {"terminal_steps": 480},
+    "terminal960": {"terminal_steps": 960},
     "joint": {"split_teams": False},
     "ipopt-adaptive": {"ipopt_options": {"mu_strategy": "adaptive"}},
     "alloc-current": {"terminal_allocation": "current"},

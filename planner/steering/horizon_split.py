@@ -18,7 +18,9 @@ cross-team gap exceeds :data:`SPLIT_FROM` reaches, and together again once one i
 the scenario reduced to that team, the same settings) and merges their plans
 (:func:`merged`). Each team's planner keeps its own warm start; switching between the joint
 and the split plans starts the side switched to cold. The executed step is certified by the
-caller's safety layer, for every UAV, as a joint plan's is.
+caller's safety layer, for every UAV, as a joint plan's is; where it fails, only the teams
+whose own step fails take the myopic step and start afresh
+(:func:`~planner.steering.horizon_certify.failed_teams`).
 """
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
-from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, myopic_rollout, terminal_sensors_of
+from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_escape, myopic_rollout, terminal_sensors_of
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
@@ -465,7 +465,7 @@ class RecedingHorizonPlanner:
         if sides is None:
             sides = self.myopic.safety.escape_sides(P, headings, S)
         p = self._with_sides(base, now, sides)
-        form, solver = self._form, self.solver
+        form, solver, primary = self._form, self.solver, problem
         cold = None
         if not warm and self._lifted is not None and self.cold_start == "ipopt":
             cold, lifted = self._lifted_solve(team_sensors, constraints, start_psi, start_pos, p)
@@ -481,6 +481,8 @@ class RecedingHorizonPlanner:
             if not out.accepted and self.rescue:
                 out, form, problem, solver = self._rescued(out, form, problem, team_sensors, constraints, x0, start_psi, start_pos, p,
                                                            ipopt_failed=cold is not None)
+        if not out.accepted and not warm:
+            out, form, problem, solver = from_escape(self, out, (form, problem, solver), primary, base, now, P, headings, S)
         if out.accepted:
             self._previous = ((team_sensors, constraints), out.x, out.lam_x, out.lam_g)
             self._previous_headings = headings.copy()

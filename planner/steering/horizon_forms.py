@@ -75,6 +75,49 @@ def myopic_rollout(planner, P, headings, S, team_sensors) -> np.ndarray:
     return psi
 
 
+def escape_start(planner, problem, base, now, P, headings, S):
+    """``(x, p)``: the safety layer's escape as a start that meets every row, or None where it does not.
+
+    Every UAV turning at the limit towards its committed side (``escape_sides``) keeps its
+    loiter circle, which the rows are relaxed to
+    (:meth:`~planner.steering.horizon_parameters.HorizonParameters.separation_kept`,
+    :meth:`~planner.steering.horizon_parameters.HorizonParameters.loiter_clearances`). A
+    cold start whose solves failed from the myopic rollout (:func:`myopic_rollout`, certified
+    at its first step only: where it brings two UAVs loitering at their circle closer than
+    the rows allow later on, both solvers can fail from it, and a failed cold start is
+    followed by another) is retried from here.
+    """
+    form = planner._form
+    sides = planner.myopic.safety.escape_sides(P, headings, S)
+    rollout = headings[None, :] + np.arange(1, planner.span + 1)[:, None] * planner.layout.max_turn * sides[None, :]
+    p = planner._with_sides(base, now, sides)
+    x = form.from_rollout(problem, P, headings, rollout, p)
+    return (x, p) if form.violation(problem, x, p) <= FEASIBILITY_TOL else None
+
+
+def from_escape(planner, out, taken, primary, base, now, P, headings, S):
+    """A failed cold start ``out`` retried once from the escape (:func:`escape_start`), where that meets the rows.
+
+    ``taken``: ``(form, problem, solver)`` of ``out``; ``primary``: the planner's own form's
+    problem. Returns the solution and its ``(form, problem, solver)``, the status
+    ``"<out's>; escape: <the retry's>"``; the retry is taken only where it converged.
+    """
+    start = escape_start(planner, primary, base, now, P, headings, S)
+    if start is None:
+        return (out, *taken)
+    again = planner._form.solve(primary, start[0], np.zeros(primary.n_x), np.zeros(primary.n_g), start[1], proximal=planner.proximal)
+    # Only a converged retry: a feasible point the solver stopped at early is mostly the
+    # escape itself, which the myopic step beats.
+    converged = again.accepted and again.status in ACCEPTED
+    said = again.status if converged else again.status.replace("(feasible, accepted)", "(feasible, not taken)")
+    out.status, out.iterations = f"{out.status}; escape: {said}", out.iterations + again.iterations
+    out.solver_time += again.solver_time
+    if not converged:
+        return (out, *taken)
+    again.status, again.iterations, again.solver_time = out.status, out.iterations, out.solver_time
+    return again, planner._form, primary, planner.solver
+
+
 def terminal_sensors_of(planner, team_sensors, S, priors):
     """Each team's kinds for the final node's terminal measurements, or None where they are the step's.
 
@@ -130,11 +173,21 @@ class LiftedForm:
     def nodes(self, problem, x):
         return unpack(problem, x)
 
+    def from_rollout(self, problem, P, headings, rollout, p) -> np.ndarray:
+        """The point of per-step headings ``rollout`` (span, U) flown from ``(P, headings)``."""
+        psi0, pos0 = node_states(self.planner.blocks, self.planner.layout.step_length, P, headings, rollout)
+        return pack(problem, psi0, pos0, p)
+
+    def violation(self, problem, x, p) -> float:
+        """Largest violation of the rows and turn bounds at ``x`` (0 where feasible)."""
+        lbg, ubg = turn_bounds(problem, self.planner.blocks, self.planner.layout.max_turn)
+        g = np.asarray(problem.evaluate(x, p)[1]).ravel()
+        return float(np.max(np.maximum(lbg - g, g - ubg), initial=0.0))
+
     def start(self, problem, P, headings, S, team_sensors, p, warm: bool):
         pl, lay = self.planner, self.planner.layout
         if not warm:
-            psi0, pos0 = node_states(pl.blocks, lay.step_length, P, headings, pl._rollout(P, headings, S, team_sensors))
-            return pack(problem, psi0, pos0, p), np.zeros(problem.n_x), np.zeros(problem.n_g)
+            return self.from_rollout(problem, P, headings, pl._rollout(P, headings, S, team_sensors), p), np.zeros(problem.n_x), np.zeros(problem.n_g)
         psi0, pos0 = node_states(pl.blocks, lay.step_length, P, headings, _shifted_headings(pl, headings))
         x0 = pack(problem, psi0, pos0, p)
         if pl._previous_blocks != pl.blocks:  # the previous plan had other nodes: its duals do not map
@@ -199,11 +252,19 @@ class StagewiseForm:
         psi, pos, _ = problem.states_of(x)
         return psi, pos
 
+    def from_rollout(self, problem, P, headings, rollout, p) -> np.ndarray:
+        """The point of per-step headings ``rollout`` (span, U) flown from ``(P, headings)``."""
+        return problem.from_nodes(headings, rollout[self.planner._ends], p)
+
+    def violation(self, problem, x, p) -> float:
+        """Largest violation of the rows and turn bounds at ``x`` (0 where feasible)."""
+        return float(problem.violation(x, p, *problem.bounds(self.planner.layout.max_turn)))
+
     def start(self, problem, P, headings, S, team_sensors, p, warm: bool):
         pl, lay = self.planner, self.planner.layout
         zeros = np.zeros(problem.n_x), np.zeros(problem.n_g)
         if not warm:
-            return (problem.from_nodes(headings, pl._rollout(P, headings, S, team_sensors)[pl._ends], p), *zeros)
+            return (self.from_rollout(problem, P, headings, pl._rollout(P, headings, S, team_sensors), p), *zeros)
         node_psi = _shifted_headings(pl, headings)[pl._ends]
         # A shifted plan can ask one turn more than a long node allows: clip into the bounds,
         # then roll the states out through the exact dynamics (a dynamically feasible start).

@@ -19,7 +19,7 @@ from models.fim import build_fim
 
 from .._kernel import BufferedFunction
 from .horizon_nlp import KM
-from .safety import BUFFER, LEFT, RIGHT, turn_centres
+from .safety import BUFFER, LEFT, RIGHT, pair_bounds, turn_centres
 
 
 class HorizonParameters:
@@ -79,8 +79,10 @@ class HorizonParameters:
         now = self.loiter_clearances(P, headings, S)
         keep_out = self.keep_out_radii(now)
         # The separation kept by the NLP: the scenario's plus the safety layer's first buffer
-        # and a metre for the solver's tolerance, so a converged plan certifies.
+        # and a metre for the solver's tolerance, so a converged plan certifies (less where
+        # a pair's loiter circles keep less now: :meth:`with_sides`).
         separation = min_separation + 2.0 * BUFFER if min_separation > 0 else 1e-3
+        self._separation = (min_separation, separation, P, headings)
         parts = [
             P / KM,
             headings,
@@ -99,6 +101,7 @@ class HorizonParameters:
             np.array([lay.step_length / KM]),
             np.array([lay.max_turn]),
         ]
+        self._separation_at = sum(np.asarray(q).size for q in parts[:-3])
         base = np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
         return np.concatenate([base, self.geometry_p, np.zeros(2 * lay.n_uavs)]), now
 
@@ -108,7 +111,28 @@ class HorizonParameters:
         p = base.copy()
         p[-2 * U : -U] = self.escape_radius(now, sides) / KM
         p[-U:] = sides
+        p[self._separation_at] = self.separation_kept(sides) / KM
         return p
+
+    def separation_kept(self, sides) -> float:
+        """m: the separation the NLP's pair rows keep, with node 1's escape circles on ``sides``.
+
+        The scenario's plus two buffers (:meth:`base`), but no more than the closest pair's
+        lockstep bound of the current loiter circles on those sides less half a buffer, and
+        no less than the scenario's: a state the safety layer accepts within the buffers
+        (two UAVs loitering 101 m apart where the NLP asked 102) keeps a solution, loitering,
+        as the keep-out rows do (:meth:`loiter_clearances`).
+        """
+        min_separation, separation, P, headings = self._separation
+        U = self.layout.n_uavs
+        if min_separation <= 0 or U < 2:
+            return separation
+        safety = self.myopic.safety
+        centres, offsets = turn_centres(P, headings, safety.R, safety.phi)
+        u, v = np.triu_indices(U, 1)
+        side = np.where(np.asarray(sides) > 0, LEFT, RIGHT)
+        bounds = pair_bounds(centres[u], offsets[u], centres[v], offsets[v], safety.R)[np.arange(u.size), side[u], side[v]]
+        return float(np.clip(bounds.min() - 0.5 * BUFFER, min_separation, separation))
 
     def loiter_clearances(self, P, headings, S) -> np.ndarray:
         """(U, 2) m: how far each UAV's left and right loiter circles now keep from its team's estimate (less half a buffer).

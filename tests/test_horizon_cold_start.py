@@ -65,7 +65,7 @@ def test_a_cold_plan_is_found_where_the_team_loiters_within_the_buffers(team, mo
 
     # The same call with the rows at the full margin and the rollout as the only start falls back
     # (and with the rows relaxed but no retry from the escape too).
-    monkeypatch.setattr(HorizonParameters, "separation_kept", lambda self, sides: self._separation[1])
+    monkeypatch.setattr(HorizonParameters, "separation_kept", lambda self, sides: self._separations[1])
     monkeypatch.setattr(horizon_forms, "escape_start", lambda *args: None)
     assert RecedingHorizonPlanner(team, horizon=20).plan(P, H, S, SENSORS[0], fim_prior=PRIOR).fallback
     monkeypatch.undo()

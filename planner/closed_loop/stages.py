@@ -29,7 +29,7 @@ from models.sensors import ANGLE_KINDS, measurement_size, value_kinds
 
 from ..allocation import NoPermissibleCombination, allocate, first_combination
 from ..steering import MyopicPlanner
-from ..steering.horizon_certify import failed_teams, failure_note
+from ..steering.horizon_certify import discard_changed, failed_teams, failure_note, others_left_out
 from ..steering.kinematics import keep_out_step
 from .faults import Faults, outlier_offset
 from .state import LoopState, TeamState, lose_uav
@@ -372,10 +372,10 @@ def certify(step: StepPlan, loop: LoopState, faults: Faults, mode: str = "myopic
             return step
         kept = _myopic_instead(step, loop, faults)
     safe = layer.certify(reported, H, step.headings, S, proposed_positions=step.positions, **kwargs)
-    if kept.any() and safe.changed[kept].any():  # a kept team's step was changed: its plan was not flown
-        ours = np.full(moving.shape, -1)
-        ours[loop.plan_uavs] = loop.planner.layout.team_of_uav
-        loop.planner.discard_plan(np.unique(ours[kept & safe.changed]))
+    if kept.any():
+        team_of = np.full(moving.shape, -1)
+        team_of[loop.plan_uavs] = loop.planner.layout.team_of_uav
+        discard_changed(loop.planner, kept, safe.changed, team_of)
     step.positions[moving] = safe.positions[moving]
     step.headings[moving] = safe.headings[moving]
     step.unsafe = safe.unsafe & moving
@@ -394,10 +394,8 @@ def _myopic_instead(step: StepPlan, loop: LoopState, faults: Faults) -> np.ndarr
     moving = step.planned | step.loitering
 
     def alone(i):
-        act = moving.copy()
-        act[uavs[layout.team_of_uav != i]] = False
-        return layer.admissible(faults.reported, loop.headings, step.headings, loop.estimates, active=act, gps_sigma=faults.gps_sigma,
-                                proposed_positions=step.positions, commit=False)
+        return layer.admissible(faults.reported, loop.headings, step.headings, loop.estimates, active=others_left_out(layout, i, moving, uavs),
+                                gps_sigma=faults.gps_sigma, proposed_positions=step.positions, commit=False)
 
     failed = failed_teams(planner, alone)
     mine = np.ones(uavs.size, dtype=bool) if failed is None else failed[layout.team_of_uav]

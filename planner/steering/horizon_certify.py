@@ -50,11 +50,26 @@ def failed_teams(planner, admissible_alone) -> np.ndarray | None:
     return failed if failed.any() and not failed.all() else None
 
 
-def others_left_out(layout, i: int, active) -> np.ndarray:
-    """(U,) ``active`` without the UAVs of the planned teams other than ``i`` (``layout`` the planner's)."""
+def others_left_out(layout, i: int, active, uavs=None) -> np.ndarray:
+    """``active`` without the UAVs of the planned teams other than ``i`` (``layout`` the planner's).
+
+    ``uavs``: where the planner's UAVs stand in ``active`` (default: ``active`` is the planner's own).
+    """
     keep = np.asarray(active, dtype=bool).copy()
-    keep[layout.team_of_uav != i] = False
+    others = layout.team_of_uav != i
+    keep[others if uavs is None else np.asarray(uavs)[others]] = False
     return keep
+
+
+def discard_changed(planner, kept, changed, team_of) -> np.ndarray:
+    """Drop the warm start of each team whose kept plan the safety layer ``changed``; ``kept`` without its UAVs.
+
+    ``team_of``: each UAV's team in the planner (-1 for a UAV it does not plan).
+    """
+    teams = np.unique(team_of[kept & changed])
+    if teams.size:  # its plan's first step was not flown
+        planner.discard_plan(teams)
+    return kept & ~np.isin(team_of, teams)
 
 
 def failure_note(status: str, planner, failed) -> str:
@@ -102,10 +117,7 @@ def certified(planner, plan, P, headings, S, team_sensors, priors, active=None, 
                        singular=step.singular if failed is None else np.where(failed, step.singular, plan.singular),
                        fallback=True, success=False)
     safe = safety.certify(P, headings, plan.headings, S, active=active, gps_sigma=gps_sigma, proposed_positions=plan.positions)
-    if kept.any() and safe.changed[kept].any():  # a kept team's step was changed: it was not its plan's
-        changed = np.unique(planner.layout.team_of_uav[kept & safe.changed])
-        planner.discard_plan(changed)
-        kept[np.isin(planner.layout.team_of_uav, changed)] = False
+    kept = discard_changed(planner, kept, safe.changed, planner.layout.team_of_uav)
     first, first_heading = first_node_only(trajectory.shape[0], safe.positions, safe.headings)
     trajectory[:, ~kept], heading_traj[:, ~kept] = first[:, ~kept], first_heading[:, ~kept]
     trajectory[0], heading_traj[0] = safe.positions, safe.headings

@@ -110,12 +110,10 @@ def from_escape(planner, out, taken, primary, base, now, P, headings, S):
     # escape itself, which the myopic step beats.
     converged = again.accepted and again.status in ACCEPTED
     said = again.status if converged else again.status.replace("(feasible, accepted)", "(feasible, not taken)")
-    out.status, out.iterations = f"{out.status}; escape: {said}", out.iterations + again.iterations
-    out.solver_time += again.solver_time
-    if not converged:
-        return (out, *taken)
-    again.status, again.iterations, again.solver_time = out.status, out.iterations, out.solver_time
-    return again, planner._form, primary, planner.solver
+    kept = again if converged else out
+    kept.status, kept.iterations, kept.solver_time = (f"{out.status}; escape: {said}", out.iterations + again.iterations,
+                                                      out.solver_time + again.solver_time)
+    return (again, planner._form, primary, planner.solver) if converged else (out, *taken)
 
 
 def terminal_sensors_of(planner, team_sensors, S, priors):

@@ -76,13 +76,15 @@ class HorizonParameters:
         lay = self.layout
         scales, weights = self._information(P, S, priors, team_sensors, span, terminal)
         prior_block = np.concatenate(list(priors), axis=1)
-        now = self.loiter_clearances(P, headings, S)
+        safety = self.myopic.safety
+        centres, offsets = turn_centres(P, headings, safety.R, safety.phi)
+        now = self.loiter_clearances(centres, S)
         keep_out = self.keep_out_radii(now)
         # The separation kept by the NLP: the scenario's plus the safety layer's first buffer
         # and a metre for the solver's tolerance, so a converged plan certifies (less where
         # a pair's loiter circles keep less now: :meth:`with_sides`).
         separation = min_separation + 2.0 * BUFFER if min_separation > 0 else 1e-3
-        self._separation = (min_separation, separation, P, headings)
+        self._loiter, self._separations = (centres, offsets), (min_separation, separation)  # for with_sides
         parts = [
             P / KM,
             headings,
@@ -123,18 +125,17 @@ class HorizonParameters:
         (two UAVs loitering 101 m apart where the NLP asked 102) keeps a solution, loitering,
         as the keep-out rows do (:meth:`loiter_clearances`).
         """
-        min_separation, separation, P, headings = self._separation
+        min_separation, separation = self._separations
         U = self.layout.n_uavs
         if min_separation <= 0 or U < 2:
             return separation
-        safety = self.myopic.safety
-        centres, offsets = turn_centres(P, headings, safety.R, safety.phi)
+        centres, offsets = self._loiter
         u, v = np.triu_indices(U, 1)
         side = np.where(np.asarray(sides) > 0, LEFT, RIGHT)
-        bounds = pair_bounds(centres[u], offsets[u], centres[v], offsets[v], safety.R)[np.arange(u.size), side[u], side[v]]
+        bounds = pair_bounds(centres[u], offsets[u], centres[v], offsets[v], self.myopic.safety.R)[np.arange(u.size), side[u], side[v]]
         return float(np.clip(bounds.min() - 0.5 * BUFFER, min_separation, separation))
 
-    def loiter_clearances(self, P, headings, S) -> np.ndarray:
+    def loiter_clearances(self, centres, S) -> np.ndarray:
         """(U, 2) m: how far each UAV's left and right loiter circles now keep from its team's estimate (less half a buffer).
 
         What the keep-out rows may ask (:meth:`keep_out_radii`, :meth:`escape_radius`): nodes
@@ -143,11 +144,9 @@ class HorizonParameters:
         (the safety layer's exact tier). Where the UAV's current loiter circles are already
         closer (the estimate moved), neither asks more than they keep (the escape circle: the
         one on its side; the nodes: the farther one), so that loitering meets the rows and the
-        NLP has a solution.
+        NLP has a solution. ``centres``: the UAVs' loiter-circle centres (:func:`turn_centres`).
         """
-        safety = self.myopic.safety
-        centres, _ = turn_centres(P, headings, safety.R, safety.phi)
-        return np.linalg.norm(centres - S[self.layout.team_of_uav][:, None], axis=-1) - safety.R - 0.5 * BUFFER
+        return np.linalg.norm(centres - S[self.layout.team_of_uav][:, None], axis=-1) - self.myopic.safety.R - 0.5 * BUFFER
 
     def keep_out_radii(self, now) -> np.ndarray:
         """Per UAV, m: the keep-out radius its nodes keep (``now`` from :meth:`loiter_clearances`)."""

@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 from conftest import load
+from safety_oracles import closest_approach_linear
 
 from planner import RecedingHorizonPlanner
 from planner.steering import horizon_forms
@@ -62,6 +63,8 @@ def test_a_cold_plan_is_found_where_the_team_loiters_within_the_buffers(team, mo
     assert not plan.fallback and plan.success, plan.status
     assert "; escape: " in plan.status  # the rollout's solves failed; the one from the escape was flown
     assert np.linalg.norm(plan.positions[0] - plan.positions[2]) >= team.min_separation
+    for a, b in ((0, 1), (0, 2), (1, 2)):  # on the executed chords, by the oracle independent of the safety layer
+        assert closest_approach_linear(P[a], plan.positions[a], P[b], plan.positions[b]) >= team.min_separation
 
     # The same call with the rows at the full margin and the rollout as the only start falls back
     # (and with the rows relaxed but no retry from the escape too).

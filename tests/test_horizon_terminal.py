@@ -4,7 +4,8 @@ The NLP objective of both forms is checked against an independent computation in
 :func:`models.hybrid_fim` at the planned nodes: per team ``log det((prior + sum_j m_j Phi(p_j)
 + (m_H + M) Phi(p_H)) / scale) + w / span sum_j m_j shaping_j`` with ``M = max(steps_left -
 span, 0)`` (time left) or ``3 span`` (fixed), and the shaping terms (range force, threat and
-collision factors, in the NLP's kilometres) written out here.
+collision factors, in the NLP's kilometres) written out here. A dynamic team's kinds are
+the NLP's parameters (``sensor_masks``): node by node and at the terminal, checked the same way.
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ import numpy as np
 import pytest
 
 from models import hybrid_fim
+from models.fim import sensor_masks
 from planner import RecedingHorizonPlanner, simulate
 from planner.scenario.layout import check_plan_inputs
+from planner.scenario.model import DYNAMIC
 from planner.steering.horizon_nlp import node_states, pack
+from planner.steering.nlp_parameters import MASKED
 
 from conftest import load
 
@@ -37,20 +41,22 @@ def _log_clear(distance, scale):
     return math.log(-math.expm1(-distance / scale))
 
 
-def expected_objective(scenario, planner, P, S, priors, pos, terminal, terminal_sensors=None) -> float:
+def expected_objective(scenario, planner, P, S, priors, pos, terminal, team_sensors=None, node_sensors=None, terminal_sensors=None) -> float:
     """The objective at node positions ``pos`` (H, U, 2), m, computed here from the models alone.
 
-    ``terminal_sensors``: each team's kinds of the ``terminal`` measurements at the final node
-    (default its own).
+    ``team_sensors``: each team's kinds at the step (default its own); ``node_sensors[j]``:
+    each team's kinds of node ``j``'s measurements, ``terminal_sensors``: of the ``terminal``
+    measurements at the final node (default the step's).
     """
     noise = scenario.noise
     blocks, span = planner.blocks, planner.span
     team_of = scenario.team_of_uav
+    team_sensors = team_sensors or [team.sensors for team in scenario.teams]
     km = 1000.0
     total = 0.0
     for i, team in enumerate(scenario.teams):
         own = np.flatnonzero(team_of == i)
-        sensors = team.sensors
+        sensors = team_sensors[i]
         F_now = hybrid_fim(P[own], sensors, S[i], noise)
         planned = (span + terminal) * np.trace(F_now)
         gathered = np.trace(priors[i])
@@ -60,7 +66,7 @@ def expected_objective(scenario, planner, P, S, priors, pos, terminal, terminal_
         shaping = 0.0
         for j, m in enumerate(blocks):
             Pj = pos[j]
-            info = info + m * hybrid_fim(Pj[own], sensors, S[i], noise)
+            info = info + m * hybrid_fim(Pj[own], sensors if node_sensors is None else node_sensors[j][i], S[i], noise)
             if j == len(blocks) - 1:
                 info = info + terminal * hybrid_fim(Pj[own], sensors if terminal_sensors is None else terminal_sensors[i], S[i], noise)
             r = np.linalg.norm(Pj[own] - S[i], axis=1) / km
@@ -117,54 +123,76 @@ def test_fixed_terminal_is_three_spans_and_ignores_steps_left(fig1e_state):
     assert RecedingHorizonPlanner(scenario, horizon=4, terminal_steps=7.0).terminal_count(1000) == 7.0
 
 
-def test_terminal_measurements_of_other_kinds_in_both_forms_against_an_independent_computation(fig1e_state):
-    """Team 1's 240 terminal measurements by TDOA, TDOA, AOA (its nodes' by its own SC, SC, AOA); team 2's by its own."""
+def _masks(kinds_by_column) -> np.ndarray:
+    """(U, 3 (H + 1)) masks of each column's kinds (every UAV's, in order)."""
+    return np.concatenate([sensor_masks(kinds) for kinds in kinds_by_column], axis=1)
+
+
+def test_a_dynamic_teams_kinds_node_by_node_in_both_forms_against_an_independent_computation(fig1e_state):
+    """Team 1 dynamic: its kinds differ from node to node and at the terminal; team 2 keeps its own, one NLP for all."""
     scenario, state = fig1e_state
+    scenario = scenario.replace(teams=(scenario.teams[0].replace(sensors=DYNAMIC), scenario.teams[1]))
     lifted = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all")
     stage = RecedingHorizonPlanner(scenario, horizon=20)
     P, H, S, ts, priors = check_plan_inputs(lifted.layout, *state)
-    terminal = (("TDOA", "TDOA", "AOA"), ts[1])
-    assert terminal[0] != ts[0]
-    for planner in (lifted, stage):
-        planner._team_sensors_now = ts
-    p = lifted._parameters(P, H, S, priors)
+    assert lifted.structure_sensors(ts) == ((MASKED,) * 3, ts[1])
+    combos = [("SC", "SC", "AOA"), ("TDOA", "TDOA", "AOA"), ("AOA", "AOA", "AOA"), ("SC", "AOA", "SC"), ("TDOA", "TDOA", "TDOA")]
+    nodes = [(combos[j % len(combos)], ts[1]) for j in range(len(lifted.blocks))]
+    terminal = (("TDOA", "AOA", "TDOA"), ts[1])
     rollout = lifted._rollout(P, H, S, ts)
     psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
-    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, terminal)
-    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240), rel=1e-3)  # the kinds matter here
-    prob = lifted.problem(ts, terminal_sensors=terminal)
+    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, nodes, terminal)
+    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240, ts), rel=1e-3)  # the kinds matter here
+    for planner in (lifted, stage):
+        planner._team_sensors_now = ts
+        planner._masks_now = _masks([a + b for a, b in nodes + [terminal]])
+    p = lifted._parameters(P, H, S, priors)
+    np.testing.assert_array_equal(p, stage._parameters(P, H, S, priors))
+    prob = lifted.problem(ts)
     assert float(prob.objective(pack(prob, psi, pos, p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
-    nlp = stage.problem(ts, terminal_sensors=terminal)
-    assert nlp.structure["terminal_sensors"] == terminal
+    nlp = stage.problem(ts)
     assert float(nlp.objective(nlp.from_nodes(H, rollout[stage._ends], p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    # Another step allocation: the same NLPs (the kinds are parameters), nothing built.
+    builds = (lifted.builds, stage.builds)
+    other = (("AOA", "AOA", "AOA"), ts[1])
+    assert lifted.problem(other) is prob and stage.problem(other) is nlp and (lifted.builds, stage.builds) == builds
 
 
-def test_a_dynamic_team_plans_its_terminal_measurements_with_the_allocation_at_the_final_node(fig2):
-    """``terminal_allocation="final"``: eq. (21) at the last plan's final node; ``"current"``: the step's kinds; fixed teams: theirs."""
+def test_a_dynamic_team_plans_with_the_allocation_at_the_last_plans_nodes(fig2):
+    """``"final"``: eq. (21) at the last plan's final node for the terminal measurements; ``"nodes"``: at every node
+    too; ``"current"``: the step's kinds everywhere; fixed teams: theirs, and no masks."""
     from planner.allocation import allocate
 
     team = fig2.replace(teams=(fig2.teams[0],), events=())
     assert team.teams[0].is_dynamic
     S = np.array([team.teams[0].initial_guess])
     first = ("SC", "SC", "SC")
-    for setting in ("final", "current"):
+    step = np.tile(sensor_masks(first), (1, 21))
+    for setting in ("final", "nodes", "current"):
         planner = RecedingHorizonPlanner(team, horizon=20, terminal_allocation=setting)
         plan = planner.plan(team.uav_positions, team.uav_headings, S, first)
-        assert planner._terminal_now is None  # no plan before the first: the step's kinds
+        np.testing.assert_array_equal(planner._masks_now, step)  # no plan before the first: the step's kinds
         planner.plan(plan.positions, plan.headings, S, first)
+        masks = planner._masks_now
         if setting == "current":
-            assert planner._terminal_now is None
+            np.testing.assert_array_equal(masks, step)
             continue
-        wanted = tuple(allocate(plan.trajectory[-1], S[0], team.noise))
-        assert wanted != first and planner._terminal_now == (wanted,)
-        assert planner._previous_problem.structure.get("terminal_sensors") == planner._terminal_now
+        final = sensor_masks(allocate(plan.trajectory[-1], S[0], team.noise))
+        assert not np.array_equal(final, sensor_masks(first))
+        np.testing.assert_array_equal(masks[:, 60:], final)
+        ends_prev = np.cumsum(planner.blocks)
+        for j, end in enumerate(np.cumsum(planner.blocks) + 1):
+            source = int(np.argmin(np.abs(ends_prev - end)))
+            wanted = sensor_masks(allocate(plan.trajectory[source], S[0], team.noise)) if setting == "nodes" else sensor_masks(first)
+            np.testing.assert_array_equal(masks[:, 3 * j : 3 * j + 3], wanted)
+        assert setting == "final" or not np.array_equal(masks[:, :3], sensor_masks(first))
     fixed = load("fig1a_sc_sc.toml")
     planner = RecedingHorizonPlanner(fixed, horizon=4)
     S2 = np.array([t.initial_guess for t in fixed.teams])
     sensors = tuple(k for t in fixed.teams for k in t.sensors)
     plan = planner.plan(fixed.uav_positions, fixed.uav_headings, S2, sensors)
     planner.plan(plan.positions, plan.headings, S2, sensors)
-    assert all(t._terminal_now is None for t in planner.team_planners())
+    assert all(t._masks_now is None for t in planner.team_planners())
     with pytest.raises(ValueError, match="terminal_allocation must be one of"):
         RecedingHorizonPlanner(fixed, horizon=4, terminal_allocation="next")
 

@@ -241,3 +241,58 @@ def test_dropping_tdoa_correlation_changes_the_fim_on_random_teams():
     for K in range(3, 7):
         P, s = random_scene(rng, K)
         assert rel_err(_tdoa_fim_ignoring_correlation(P, s, noise), hybrid_fim(P, ("TDOA",) * K, s, noise)) > 1e-3
+
+
+# --------------------------------------------------------------------------- kinds as inputs
+
+
+def _masked_function(K):
+    import casadi as ca
+
+    from models.fim import masked_fim_sx
+    from models.noise import NOISE_SIZE
+
+    P, s, noise, masks = ca.SX.sym("P", K, 2), ca.SX.sym("s", 2), ca.SX.sym("noise", NOISE_SIZE), ca.SX.sym("masks", K, 3)
+    F = masked_fim_sx(P, s, noise, masks)
+    entries = ca.vertcat(F[0, 0], F[0, 1], F[1, 1])
+    return ca.Function("masked", [P, s, noise, masks], [entries, ca.jacobian(entries, ca.vec(P))])
+
+
+def test_masked_fim_equals_the_blocks_for_every_combination_and_its_gradient_the_finite_differences():
+    """The NLP's kinds-as-parameters FIM: every one of the 3^4 combinations (lone TDOA / SC included, which give
+    nothing), against the explicit ``J^T Sigma^-1 J`` oracle; its exact Jacobian in the positions against central
+    differences of that oracle."""
+    import itertools
+
+    from models.fim import sensor_masks
+
+    K = 4
+    f = _masked_function(K)
+    rng = np.random.default_rng(21)
+    for kinds in itertools.product(KINDS, repeat=K):
+        P, s = random_scene(rng, K)
+        noise = paper_noise(float(rng.choice(GAMMAS)))
+        entries, jac = (np.array(v) for v in f(P, s, noise.as_vector(), sensor_masks(kinds)))
+        kept = tuple(k for k in kinds if k == "AOA" or kinds.count(k) >= 2)
+        want = explicit_fim(P[[j for j, k in enumerate(kinds) if k in kept]], kept, s, noise) if kept else np.zeros((2, 2))
+        assert rel_err(np.array([[entries[0, 0], entries[1, 0]], [entries[1, 0], entries[2, 0]]]), want) < RTOL
+        if not kept:
+            assert np.all(entries == 0) and np.all(jac == 0)
+            continue
+        h = 1e-3  # m, at ranges of km
+        for col in range(2 * K):
+            a, j = divmod(col, K)  # column-major vec(P): x of every UAV, then y
+            step = np.zeros_like(P)
+            step[j, a] = h
+            sub = [i for i, k in enumerate(kinds) if k in kept]
+            fd = (explicit_fim((P + step)[sub], kept, s, noise) - explicit_fim((P - step)[sub], kept, s, noise)) / (2 * h)
+            fd = np.array([fd[0, 0], fd[0, 1], fd[1, 1]])
+            assert np.allclose(jac[:, col], fd, rtol=1e-5, atol=1e-7 * np.abs(want).max())
+
+
+def test_sensor_masks_name_the_kinds_and_refuse_others():
+    from models.fim import sensor_masks
+
+    np.testing.assert_array_equal(sensor_masks(("SC", "AOA", "TDOA")), [[0, 0, 1], [1, 0, 0], [0, 1, 0]])
+    with pytest.raises(ValueError, match="unknown sensor kinds"):
+        sensor_masks(("SC", "RADAR"))

@@ -195,9 +195,10 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
     parser.add_argument("--joint", action="store_true",
                         help="plan every team with one horizon NLP at every step (default: each team with its own while "
                              "the teams are too far apart for their separation rows to matter)")
-    parser.add_argument("--terminal-allocation", choices=("final", "current"), default="final",
-                        help="the sensors of a dynamic team's terminal measurements in the horizon NLP: eq. (21)'s allocation "
-                             "at the last plan's final node, or the step's allocation (default: final)")
+    parser.add_argument("--terminal-allocation", choices=("final", "nodes", "current"), default="final",
+                        help="the sensors of a dynamic team's planned measurements in the horizon NLP: the terminal ones of eq. (21)'s "
+                             "allocation at the last plan's final node (final), those and every node's at the last plan's nodes "
+                             "(nodes), or the step's allocation everywhere (current) (default: final)")
     parser.add_argument("--terminal", choices=("fixed", "time_left"), default="fixed",
                         help="what the horizon's final node counts for the rest of the mission: three spans of measurements, "
                              "or the steps the run has left after the span (default: fixed)")

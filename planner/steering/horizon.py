@@ -43,7 +43,7 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
-from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_escape, myopic_rollout, terminal_sensors_of
+from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_escape, myopic_rollout, planned_masks
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
@@ -51,6 +51,7 @@ from .horizon_split import TeamSplit
 from .kinematics import keep_out_step, wrap_angle
 from .myopic import MyopicPlanner
 from .nlp_geometry import geometry_of
+from .nlp_parameters import MASKED
 from .stagewise_nlp import SOLVERS, build_stagewise
 
 __all__ = ["DEFAULT_IPOPT", "SOLVERS", "TERMINALS", "HorizonPlan", "RecedingHorizonPlanner", "default_blocks"]
@@ -205,11 +206,15 @@ class RecedingHorizonPlanner:
         split plan's iterations and solver times add up over the teams, its status is
         theirs (named where they differ), and it falls back where any team's does.
         ``False``: one NLP for every team always.
-    terminal_allocation : {"final", "current"}
-        The kinds of a dynamic team's terminal measurements (those the final node stands for
-        beyond its own): ``"final"`` (default), eq. (21)'s allocation at the previous plan's
-        final node, where they would be made (:func:`~planner.steering.horizon_forms.terminal_sensors_of`);
-        ``"current"``, the step's allocation, as every node's. Fixed teams are the same either way.
+    terminal_allocation : {"final", "nodes", "current"}
+        The kinds of a dynamic team's planned measurements, parameters of the NLP (its kinds are
+        :data:`~planner.steering.nlp_parameters.MASKED` in the structure, so a new allocation
+        builds nothing): ``"final"`` (default), the terminal ones (those the final node stands
+        for beyond its own) of eq. (21)'s allocation at the previous plan's final node, where
+        they would be made, every node's own of the step's allocation; ``"nodes"``, every
+        node's too of eq. (21) at the previous plan's node nearest in time; ``"current"``, the
+        step's allocation everywhere (:func:`~planner.steering.horizon_forms.planned_masks`).
+        Fixed teams are the same either way.
     """
 
     def __init__(
@@ -275,9 +280,9 @@ class RecedingHorizonPlanner:
         self._previous = None  # ((team_sensors, constraints), x, lam_x, lam_g) of the last accepted solve
         self._previous_problem = self._previous_blocks = self._previous_headings = self._form_of_previous = None
         self._constraints = None  # (keep_uavs, sep_pairs) in force
-        self._team_sensors_now = self._terminal_now = None
+        self._team_sensors_now = self._masks_now = None
         self.terminal_allocation = settings.terminal_allocation
-        self._final_nodes = None  # (U, 2) the final node of the last accepted plan (terminal_allocation="final")
+        self._planned_nodes = None  # (blocks, (H, U, 2) nodes) of the last accepted plan (planned_masks)
         self.builds = 0
         self.jit_used = False  # the last solve ran compiled callbacks
         self.split_teams = settings.split_teams
@@ -328,26 +333,26 @@ class RecedingHorizonPlanner:
         ``teams``: where the last plan was made team by team (:attr:`planned_apart`), only
         these teams' plans (indices) were not flown; default every team's.
         """
-        self._previous = self._final_nodes = None
+        self._previous = self._planned_nodes = None
         if self._split is not None:
             self._split.discard_plans(teams)
 
     def reset(self) -> None:
         """Forget the previous solution: the next call starts cold from the myopic rollout."""
-        self._previous = self._final_nodes = None
+        self._previous = self._planned_nodes = None
         self._constraints = None
         self._use(self._full)
         if self._split is not None:
             self._split.reset()
 
-    def problem(self, team_sensors, constraints=None, terminal_sensors=None):
+    def problem(self, team_sensors, constraints=None):
         """The compiled NLP for one sensor pattern and constraint set (built on first use, then cached).
 
         ``constraints`` is ``(keep_uavs, sep_pairs, escape_pairs)``: the UAVs whose keep-out
         and the pairs whose separation the NLP constrains, and the pairs whose escape circles
-        it keeps apart at node 1 (default: the set in force, else all);
-        ``terminal_sensors``, each team's kinds of the terminal measurements (default
-        ``team_sensors``). The result is a :class:`~planner.steering.stagewise_nlp.StagewiseNLP` (fatrop) or the
+        it keeps apart at node 1 (default: the set in force, else all). A dynamic team's kinds
+        are the NLP's parameters (:meth:`structure_sensors`), so its allocation can change
+        without a new NLP. The result is a :class:`~planner.steering.stagewise_nlp.StagewiseNLP` (fatrop) or the
         lifted NLP (IPOPT).
         """
         if constraints is None:
@@ -356,10 +361,14 @@ class RecedingHorizonPlanner:
             constraints = (*constraints, self._escape_pairs(constraints[1]))
         builder = build_stagewise if self.solver == "fatrop" else _build
         info = builder.cache_info()
-        problem = self._form.problem(tuple(team_sensors), constraints, terminal_sensors)
+        problem = self._form.problem(self.structure_sensors(team_sensors), constraints)
         if builder.cache_info().misses > info.misses:
             self.builds += 1
         return problem
+
+    def structure_sensors(self, team_sensors) -> tuple:
+        """Each team's kinds as the NLP's structure: a dynamic team's all :data:`~planner.steering.nlp_parameters.MASKED`."""
+        return tuple((MASKED,) * len(kinds) if team.is_dynamic else tuple(kinds) for team, kinds in zip(self.scenario.teams, team_sensors))
 
     def _all_constraints(self):
         U = self.layout.n_uavs
@@ -431,7 +440,10 @@ class RecedingHorizonPlanner:
         (:class:`~planner.steering.horizon_parameters.HorizonParameters`).
         """
         terminal = self.terminal_count(self._steps_left if steps_left is None else steps_left)
-        return self._vector.base(P, headings, S, priors, self._team_sensors_now, self.span, terminal, self.min_separation)
+        masks = self._masks_now
+        if masks is None or masks.shape[1] != 3 * (len(self.blocks) + 1):  # no call in progress: the step's kinds everywhere
+            masks = planned_masks(self, self._team_sensors_now, S, priors, previous=False)
+        return self._vector.base(P, headings, S, priors, self._team_sensors_now, self.span, terminal, self.min_separation, masks)
 
     def _with_sides(self, base, now, sides) -> np.ndarray:
         """``base`` (from :meth:`_parameter_base`) with the escape radii of ``sides`` and the sides themselves."""
@@ -451,9 +463,8 @@ class RecedingHorizonPlanner:
             self._use(self._reduced if self.circling(P, S) else self._full)
         Hn = self._nodes
         constraints = self._constraint_set(P, S)
-        terminal = terminal_sensors_of(self, team_sensors, S, priors)
-        problem = self.problem(team_sensors, constraints, terminal)
-        self._team_sensors_now, self._terminal_now = team_sensors, terminal
+        problem = self.problem(team_sensors, constraints)
+        self._team_sensors_now, self._masks_now = team_sensors, planned_masks(self, team_sensors, S, priors)
         base, now = self._parameter_base(P, headings, S, priors)
         warm = self.warm_start and self._previous is not None and self._previous[0][1] == constraints
         # The start (rollout, lifted information) does not depend on the sides: they are chosen after it.
@@ -488,9 +499,9 @@ class RecedingHorizonPlanner:
             self._previous_headings = headings.copy()
             self._previous_problem, self._previous_blocks, self._form_of_previous = problem, self.blocks, form
             new_p, new_h, constrained, singular, trajectory, heading_traj = self._executed(form, problem, out.x, P, headings, S)
-            self._final_nodes = trajectory[-1].copy()
+            self._planned_nodes = (self.blocks, trajectory.copy())
         else:
-            self._previous = self._final_nodes = None
+            self._previous = self._planned_nodes = None
             log.info("horizon step fell back to the myopic step: %s", out.status)
             step = myopic_step(self.myopic, P, headings, S, team_sensors, priors)
             new_p, new_h, constrained, singular = step.positions, step.headings, step.keep_out_active, step.singular
@@ -548,7 +559,7 @@ class RecedingHorizonPlanner:
 
     def _lifted_solve(self, team_sensors, constraints, start_psi, start_pos, p):
         """IPOPT on the lifted NLP from the nodes ``(start_psi, start_pos)``, no dual start (a cold start, the rescue): ``(solution, problem)``."""
-        lifted = self._lifted.problem(tuple(team_sensors), constraints, self._terminal_now)
+        lifted = self._lifted.problem(self.structure_sensors(team_sensors), constraints)
         return self._lifted.solve(lifted, pack(lifted, start_psi, start_pos, p), np.zeros(lifted.n_x), np.zeros(lifted.n_g), p), lifted
 
     def _executed(self, form, problem, x, P, headings, S):

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.fim import sensor_masks
+
 from ..allocation import allocate
 from .horizon_nlp import _build, _within, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
 from .kinematics import wrap_angle
@@ -116,29 +118,59 @@ def from_escape(planner, out, taken, primary, base, now, P, headings, S):
     return (again, planner._form, primary, planner.solver) if converged else (out, *taken)
 
 
-def terminal_sensors_of(planner, team_sensors, S, priors):
-    """Each team's kinds for the final node's terminal measurements, or None where they are the step's.
+def planned_masks(planner, team_sensors, S, priors, previous: bool = True):
+    """``(U, 3 (H + 1))`` each UAV's 0/1 kinds at each node and at the terminal, or None where no team is dynamic.
 
-    ``terminal_allocation="final"``: a dynamic team's are eq. (21)'s allocation
-    (:func:`planner.allocation.allocate`, with the gathered information as its prior in
-    cumulative mode, as the closed loop allocates) at the previous plan's final node, where
-    the measurements the terminal count stands for would be made; a fixed team's, or any
-    team's without a previous plan, are the step's. Sensors that are out are not known here:
-    the closed loop's allocation avoids them, this one does not.
+    The NLP's ``sensor_masks`` (:mod:`~planner.steering.nlp_parameters`). A fixed team's, and
+    any team's with ``terminal_allocation="current"`` or without a previous plan, are the
+    step's kinds everywhere. ``"final"``: a dynamic team's terminal measurements are eq. (21)'s
+    allocation (:func:`planner.allocation.allocate`, with the gathered information as its
+    prior in cumulative mode, as the closed loop allocates) at the previous plan's final
+    node, where the measurements the terminal count stands for would be made. ``"nodes"``:
+    each node's own too, at the previous plan's node that ends nearest to it in time. Sensors
+    that are out are not known here: the closed loop's allocation avoids them, this one does not.
+    ``previous=False``: the step's kinds everywhere.
     """
-    final = planner._final_nodes
-    if planner.terminal_allocation != "final" or final is None:
-        return None
     scenario = planner.scenario
+    dynamic = [team.is_dynamic for team in scenario.teams]
+    if not any(dynamic):
+        return None
+    H = len(planner.blocks)
+    step = sensor_masks([k for kinds in team_sensors for k in kinds])
+    masks = np.tile(step, (1, H + 1))
+    planned = planner._planned_nodes
+    if planner.terminal_allocation == "current" or planned is None or not previous:
+        return masks
+    prev_blocks, trajectory = planned
+    # The previous plan began a step earlier: node j of this one ends where it ended at t_j + 1.
+    ends_prev = np.cumsum(prev_blocks)
+    ends_now = np.cumsum(planner.blocks) + 1
+    source = [len(ends_prev) - 1] * (H + 1)  # each column's node of the previous plan
+    if planner.terminal_allocation == "nodes":
+        source[:H] = [int(np.argmin(np.abs(ends_prev - t))) for t in ends_now]
     prior = scenario.information == "cumulative"
-    out = [tuple(k) for k in team_sensors]
-    for i, (team, sl) in enumerate(zip(scenario.teams, planner.layout.slices)):
-        if team.is_dynamic and np.all(np.isfinite(final[sl])):
-            try:
-                out[i] = tuple(allocate(final[sl], S[i], scenario.noise, fim_prior=priors[i] if prior else None))
-            except ValueError:  # a node on the estimate: nothing to choose by
-                pass
-    return None if out == [tuple(k) for k in team_sensors] else tuple(out)
+    columns = range(H + 1) if planner.terminal_allocation == "nodes" else (H,)
+    for i, sl in enumerate(planner.layout.slices):
+        if not dynamic[i]:
+            continue
+        chosen = {}
+        for n in columns:
+            node = source[n]
+            if node not in chosen:
+                chosen[node] = _allocated(trajectory[node][sl], S[i], scenario.noise, priors[i] if prior else None)
+            if chosen[node] is not None:
+                masks[sl, 3 * n : 3 * n + 3] = chosen[node]
+    return masks
+
+
+def _allocated(P, s, noise, prior):
+    """eq. (21)'s kinds at ``P`` as masks, or None (a node not finite, or on the estimate: nothing to choose by)."""
+    if not np.all(np.isfinite(P)):
+        return None
+    try:
+        return sensor_masks(allocate(P, s, noise, fim_prior=prior))
+    except ValueError:
+        return None
 
 
 def _shifted_headings(planner, headings) -> np.ndarray:
@@ -163,10 +195,9 @@ class LiftedForm:
     def __init__(self, planner):
         self.planner = planner
 
-    def problem(self, team_sensors, constraints, terminal_sensors=None):
+    def problem(self, team_sensors, constraints):
         pl = self.planner
-        return _build(tuple(team_sensors), pl.layout.threat_centers.shape[0], pl.blocks, pl.geometry_counts, pl._ipopt_items, *constraints,
-                      terminal_sensors=terminal_sensors)
+        return _build(tuple(team_sensors), pl.layout.threat_centers.shape[0], pl.blocks, pl.geometry_counts, pl._ipopt_items, *constraints)
 
     def nodes(self, problem, x):
         return unpack(problem, x)
@@ -240,11 +271,11 @@ class StagewiseForm:
         self.options = dict(solver_options or {})
         self.jit = bool(jit)
 
-    def problem(self, team_sensors, constraints, terminal_sensors=None):
+    def problem(self, team_sensors, constraints):
         pl = self.planner
         return build_stagewise(tuple(team_sensors), pl.blocks, pl.layout.threat_centers.shape[0], keep_uavs=tuple(constraints[0]),
                                sep_pairs=tuple(constraints[1]), escape_pairs=tuple(constraints[2]), jit=self.jit, inequality_scale=INEQUALITY_SCALE,
-                               terminal_sensors=terminal_sensors, **dict(pl.geometry_counts))
+                               **dict(pl.geometry_counts))
 
     def nodes(self, problem, x):
         psi, pos, _ = problem.states_of(x)

@@ -35,11 +35,10 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from models.fim import hybrid_fim_sx
 from models.objective import range_force_sx, soft_factors_sx
 
 from .nlp_geometry import geometry_rows
-from .nlp_parameters import Rows, parameter_symbols
+from .nlp_parameters import Rows, is_masked, mask_nodes, parameter_symbols
 
 log = logging.getLogger(__name__)
 
@@ -95,8 +94,8 @@ class _Problem:
 
 
 @lru_cache(maxsize=64)
-def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_counts: tuple, ipopt_items: tuple, keep_uavs=None, sep_pairs=None, escape_pairs=None,
-           terminal_sensors=None) -> _Problem:
+def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_counts: tuple, ipopt_items: tuple, keep_uavs=None, sep_pairs=None,
+           escape_pairs=None) -> _Problem:
     """Multiple-shooting NLP with the information matrices lifted into variables.
 
     Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
@@ -106,15 +105,16 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
     (``(name, count)`` pairs of :meth:`~planner.steering.nlp_geometry.Geometry.counts`) is the
     capacity of the hard circles, no-fly pieces and operating area, whose geometry is a
     parameter appended to the others (:func:`~planner.steering.nlp_geometry.geometry_rows`).
-    ``terminal_sensors``: each team's kinds for the terminal measurements of the final node
-    (default ``team_sensors``), as :func:`~planner.steering.stagewise_nlp.build_stagewise`.
+    A team whose kinds are :data:`~planner.steering.nlp_parameters.MASKED` measures node
+    by node the kinds of the parameters' masks, as in
+    :func:`~planner.steering.stagewise_nlp.build_stagewise`.
     """
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
     U, N, Hn = sum(sizes), len(sizes), len(blocks)
     keep_uavs, sep_pairs, escape_pairs = _constrained(U, keep_uavs, sep_pairs, escape_pairs)
     counts = dict(geometry_counts)
-    sym = parameter_symbols(U, N, n_threats, counts)
+    sym = parameter_symbols(U, N, n_threats, counts, mask_nodes(team_sensors, Hn))
     S_m, step, weights = sym.S_m, sym.step, sym.weights
     S = S_m / KM
     inflation = _inflation(step, blocks)
@@ -143,9 +143,9 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         add(Y[k] - prev_y - step * sum(ca.sin(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
         # m measurements, counted at the node (the arc's end); the terminal ones at the last.
         weight = m + (sym.tail if k == Hn - 1 else 0)
-        for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, S_m, sym.noise, sym.betas, sym.centers, sym.kappas, sym.rho)):
-            if k == Hn - 1 and terminal_sensors is not None and tuple(terminal_sensors[i]) != tuple(team_sensors[i]):
-                info_sum[i] = info_sum[i] + m * fim + sym.tail * hybrid_fim_sx(KM * Pk[rows[i], :], S_m[i, :].T, sym.noise, terminal_sensors[i])
+        for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, sym, k)):
+            if k == Hn - 1 and is_masked(team_sensors[i]):  # the terminal measurements of the terminal masks
+                info_sum[i] = info_sum[i] + m * fim + sym.tail * sym.team_fim(KM * Pk[rows[i], :], i, rows[i], team_sensors[i], Hn)
             else:
                 info_sum[i] = info_sum[i] + weight * fim
             objective += weights[i] * m * shaping / sum(blocks)
@@ -197,21 +197,21 @@ def _lifted_problem(x, p, objective, consistent, rows, ipopt_items, *, U, N, Hn,
     )
 
 
-def _team_terms(Pk, rows, team_sensors, S_m, noise, betas, centers, kappas, rho) -> list:
-    """Per team at one node (positions ``Pk`` in km): its hybrid FIM and its shaping terms.
+def _team_terms(Pk, rows, team_sensors, sym, node: int) -> list:
+    """Per team at node ``node`` (positions ``Pk`` in km): its hybrid FIM and its shaping terms.
 
     The shaping terms are the range force of eq. (8) and the soft factors of eq. (19), the
     other teams' UAVs counting in the collision factors.
     """
     U = Pk.shape[0]
-    S = S_m / KM
+    S = sym.S_m / KM
     out = []
     for i, sensors in enumerate(team_sensors):
         others = [r for r in range(U) if r not in rows[i]]
         other = Pk[others, :] if others else ca.SX(0, 2)
         P_i = Pk[rows[i], :]
-        fim = hybrid_fim_sx(KM * P_i, S_m[i, :].T, noise, sensors)
-        shaping = -range_force_sx(P_i, S[i, :].T, betas[i]) + soft_factors_sx(P_i, centers, kappas, other, rho)
+        fim = sym.team_fim(KM * P_i, i, rows[i], sensors, node)
+        shaping = -range_force_sx(P_i, S[i, :].T, sym.betas[i]) + soft_factors_sx(P_i, sym.centers, sym.kappas, other, sym.rho)
         out.append((fim, shaping))
     return out
 

@@ -67,11 +67,12 @@ class HorizonParameters:
         weights = planned / np.maximum(planned + gathered, 1e-300)
         return scales, weights
 
-    def base(self, P, headings, S, priors, team_sensors, span, terminal, min_separation) -> tuple[np.ndarray, np.ndarray]:
+    def base(self, P, headings, S, priors, team_sensors, span, terminal, min_separation, masks=None) -> tuple[np.ndarray, np.ndarray]:
         """The parameter vector with the escape radii and sides left zero, and the loiter clearances ``now`` they take.
 
         ``span``: the planned steps; ``terminal``: the measurements counted at the final node;
-        ``min_separation``: the planner's, m.
+        ``min_separation``: the planner's, m; ``masks``: the ``sensor_masks`` (U, 3 M) of an
+        NLP with masked teams (:func:`~planner.steering.horizon_forms.planned_masks`), None without.
         """
         lay = self.layout
         scales, weights = self._information(P, S, priors, team_sensors, span, terminal)
@@ -105,7 +106,8 @@ class HorizonParameters:
         ]
         self._separation_at = sum(np.asarray(q).size for q in parts[:-3])
         base = np.concatenate([np.asarray(q, dtype=float).ravel(order="F") for q in parts])
-        return np.concatenate([base, self.geometry_p, np.zeros(2 * lay.n_uavs)]), now
+        masks = np.zeros(0) if masks is None else np.asarray(masks, dtype=float).ravel(order="F")
+        return np.concatenate([base, self.geometry_p, masks, np.zeros(2 * lay.n_uavs)]), now
 
     def with_sides(self, base, now, sides) -> np.ndarray:
         """``base`` (from :meth:`base`) with the escape radii of ``sides`` and the sides themselves."""

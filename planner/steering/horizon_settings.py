@@ -26,9 +26,10 @@ DEFAULT_PROXIMAL = 1e-3
 TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
-TERMINAL_ALLOCATIONS = ("final", "current")
-"""The kinds of a dynamic team's terminal measurements (``terminal_allocation``): eq. (21) at the
-previous plan's final node, or the step's allocation."""
+TERMINAL_ALLOCATIONS = ("final", "nodes", "current")
+"""The kinds of a dynamic team's planned measurements (``terminal_allocation``): the terminal ones
+of eq. (21) at the previous plan's final node, those and every node's at the previous plan's
+nodes, or the step's allocation everywhere."""
 
 
 @dataclass(frozen=True)

@@ -25,9 +25,15 @@ block                  shape       what
 ``step_length_km``     ()
 ``max_turn``           ()          rad per step
 geometry               ...         :func:`~planner.steering.nlp_geometry.geometry_symbols`
+``sensor_masks``       (U, 3 M)    per node, each UAV's 0/1 kinds (:data:`MASKED` teams; M = 0 without)
 ``escape_radii_km``    (U,)        the radius each node-1 escape circle clears
 ``escape_sides``       (U,)        +1 / -1: the side of each escape circle
 =====================  ==========  ===============================================
+
+A team whose kinds are :data:`MASKED` measures, at node ``n`` (0-based; ``n = H`` for the
+terminal measurements), the kinds of columns ``3 n .. 3 n + 2`` of ``sensor_masks``
+(:func:`models.fim.masked_fim_sx`): its allocation can change from step to step and from node
+to node without a new NLP. Other teams' kinds are structure.
 
 :class:`Rows` collects the constraint rows as a builder adds them, with their bounds.
 """
@@ -39,9 +45,23 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from models.fim import hybrid_fim_sx, masked_fim_sx
 from models.noise import NOISE_SIZE
 
 from .nlp_geometry import escape_rows, geometry_symbols
+
+# The kind of every UAV of a team whose kinds are parameters (``sensor_masks``).
+MASKED = "masked"
+
+
+def is_masked(sensors) -> bool:
+    """Whether a team's kinds in an NLP's structure are :data:`MASKED` (parameters)."""
+    return len(sensors) > 0 and sensors[0] == MASKED
+
+
+def mask_nodes(team_sensors, nodes: int) -> int:
+    """Mask sets of an NLP of ``nodes`` nodes: one per node and the terminal one where a team is masked, else 0."""
+    return nodes + 1 if any(is_masked(k) for k in team_sensors) else 0
 
 
 @dataclass(frozen=True)
@@ -65,6 +85,7 @@ class ParameterSymbols:
     step: ca.SX
     max_turn: ca.SX
     geometry: list
+    masks: ca.SX
     escape_radii: ca.SX
     sides: ca.SX
 
@@ -72,11 +93,17 @@ class ParameterSymbols:
         """The symbols in the order of the vector."""
         return [self.p0, self.psi0, self.S_m, self.priors, self.scales, self.weights, self.tail, self.noise, self.betas,
                 self.centers, self.kappas, self.rho, self.radii, self.min_sep, self.step, self.max_turn, *self.geometry,
-                self.escape_radii, self.sides]
+                self.masks, self.escape_radii, self.sides]
 
     def vector(self) -> ca.SX:
         """The parameter vector ``p`` of the NLP."""
         return ca.vertcat(*[ca.vec(q) for q in self.blocks()])
+
+    def team_fim(self, P_m, i: int, rows, sensors, node: int) -> ca.SX:
+        """Team ``i``'s hybrid FIM at positions ``P_m`` (its UAVs', m), of its ``sensors``, or of node ``node``'s masks."""
+        if is_masked(sensors):
+            return masked_fim_sx(P_m, self.S_m[i, :].T, self.noise, self.masks[rows, 3 * node : 3 * node + 3])
+        return hybrid_fim_sx(P_m, self.S_m[i, :].T, self.noise, sensors)
 
     def escape_rows(self, X, Y, psi, S, team_of, keep_uavs, escape_pairs, counts: dict) -> list:
         """Node 1's escape-circle rows (:func:`~planner.steering.nlp_geometry.escape_rows`) of node-1 states ``X, Y, psi``.
@@ -89,8 +116,11 @@ class ParameterSymbols:
                            keep_radii=[self.escape_radii[a] for a in range(U)], symbols=self.geometry, counts=counts)
 
 
-def parameter_symbols(n_uavs: int, n_teams: int, n_threats: int, counts: dict) -> ParameterSymbols:
-    """The parameter symbols of an NLP of ``n_uavs`` UAVs in ``n_teams`` teams, ``n_threats`` threats and geometry ``counts``."""
+def parameter_symbols(n_uavs: int, n_teams: int, n_threats: int, counts: dict, n_masks: int = 0) -> ParameterSymbols:
+    """The parameter symbols of an NLP of ``n_uavs`` UAVs in ``n_teams`` teams, ``n_threats`` threats and geometry ``counts``.
+
+    ``n_masks``: the mask sets of ``sensor_masks`` (:func:`mask_nodes`).
+    """
     U, N = n_uavs, n_teams
     return ParameterSymbols(
         p0=ca.SX.sym("uav_positions_km", U, 2),
@@ -110,6 +140,7 @@ def parameter_symbols(n_uavs: int, n_teams: int, n_threats: int, counts: dict) -
         step=ca.SX.sym("step_length_km"),
         max_turn=ca.SX.sym("max_turn"),  # the stage-wise form uses it in the bounds only; kept so the vectors match
         geometry=geometry_symbols(**counts),
+        masks=ca.SX.sym("sensor_masks", U, 3 * n_masks),
         escape_radii=ca.SX.sym("escape_radii_km", U),  # per UAV, the keep-out radius its escape circle clears
         sides=ca.SX.sym("escape_sides", U),
     )

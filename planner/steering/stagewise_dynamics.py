@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import casadi as ca
 
-from models.fim import hybrid_fim_sx
-
 from .horizon_nlp import KM
 
 
@@ -25,11 +23,14 @@ class StageDynamics:
         U = self.U
         return state[:U], state[U : 2 * U], state[2 * U : 3 * U], state[3 * U :]
 
-    def fim_entries(self, X, Y, i, sensors=None):
-        """Team ``i``'s normalised FIM entries at positions ``X, Y`` (km), of its kinds or of ``sensors``."""
+    def fim_entries(self, X, Y, i, node: int):
+        """Team ``i``'s normalised FIM entries at positions ``X, Y`` (km), measured at node ``node`` (0-based; ``H``: terminal).
+
+        The node picks a masked team's kinds (:meth:`ParameterSymbols.team_fim`).
+        """
         sym = self.sym
         P_m = KM * ca.horzcat(X, Y)[self.rows[i], :]
-        F = hybrid_fim_sx(P_m, sym.S_m[i, :].T, sym.noise, self.team_sensors[i] if sensors is None else sensors)
+        F = sym.team_fim(P_m, i, self.rows[i], self.team_sensors[i], node)
         return ca.vertcat(F[0, 0], F[0, 1], F[1, 1]) / sym.scales[i]
 
     def state0(self) -> tuple:
@@ -50,5 +51,5 @@ class StageDynamics:
         if k == 0:
             INFOn = INFO
         else:
-            INFOn = INFO + int(self.blocks[k - 1]) * ca.vertcat(*[self.fim_entries(X, Y, i) for i in range(self.N)])
+            INFOn = INFO + int(self.blocks[k - 1]) * ca.vertcat(*[self.fim_entries(X, Y, i, k - 1) for i in range(self.N)])
         return ca.vertcat(Xn, Yn, PSI + uk, INFOn)

@@ -74,7 +74,7 @@ from .._kernel import BufferedFunction
 from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflation, _team_rows
 from .jit import compiled_nlp
 from .nlp_geometry import geometry_rows
-from .nlp_parameters import Rows, parameter_symbols
+from .nlp_parameters import Rows, is_masked, mask_nodes, parameter_symbols
 from .row_weights import weighted_nlp
 from .stagewise_bounds import tightened, violation_of
 from .stagewise_dynamics import StageDynamics
@@ -399,14 +399,14 @@ def build_stagewise(
     jit: bool = False,
     inequality_scale: float = INEQUALITY_SCALE,
     control_scale: float = 1.0,
-    terminal_sensors: tuple | None = None,
 ) -> StagewiseNLP:
     """Build (once per structure) the stage-wise horizon NLP.
 
     Parameters
     ----------
     team_sensors : tuple of tuple of str
-        Each team's sensor kinds, teams in order.
+        Each team's sensor kinds, teams in order; a team's kinds all
+        :data:`~planner.steering.nlp_parameters.MASKED`: its kinds at each node are parameters.
     blocks : tuple of int
         Steps per node (``H`` entries).
     n_threats : int
@@ -427,10 +427,6 @@ def build_stagewise(
     jit : bool
         Compile the callbacks (cached on disk, :func:`jit_cache_dir`); falls back to the
         virtual machine where no compiler works (see :meth:`StagewiseNLP.jit_used`).
-    terminal_sensors : tuple of tuple of str, optional
-        Each team's kinds for the measurements the final node stands for beyond its own
-        (the terminal count); default ``team_sensors``.
-
     Returns
     -------
     StagewiseNLP
@@ -449,7 +445,7 @@ def build_stagewise(
     NS = 3 * U + 3 * N
     keep_uavs, sep_pairs, escape_pairs = _constrained(U, keep_uavs, sep_pairs, escape_pairs)
     counts = {"n_circles": n_circles, "n_nofly": n_nofly, "nofly_edges": nofly_edges, "n_area": n_area, "area_edges": area_edges}
-    sym = parameter_symbols(U, N, n_threats, counts)
+    sym = parameter_symbols(U, N, n_threats, counts, mask_nodes(team_sensors, H))
     p = sym.vector()
     S = sym.S_m / KM
     rows, team_of = _team_rows(sizes)
@@ -462,7 +458,7 @@ def build_stagewise(
 
     rows_of = _PathRows(sym, dynamics, S, team_of, keep_uavs, sep_pairs, escape_pairs, inflation, counts, nofly_smoothing)
     collected, dyn_rows, path_rows, smooth_rows = rows_of.collect(state0, u, s, inequality_scale, control_scale)
-    objective, finals = _stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N, terminal_sensors)
+    objective, finals = _stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N)
 
     x = ca.vertcat(*[ca.vertcat(u[k], s[k]) for k in range(H)])
     g = ca.vertcat(*collected.g)
@@ -476,8 +472,6 @@ def build_stagewise(
                  "sep_pairs": sep_pairs, "escape_pairs": escape_pairs, "n_circles": n_circles, "n_nofly": n_nofly,
                  "nofly_edges": nofly_edges, "n_area": n_area, "area_edges": area_edges, "nofly_smoothing": nofly_smoothing,
                  "inequality_scale": inequality_scale, "control_scale": control_scale}
-    if terminal_sensors is not None:
-        structure["terminal_sensors"] = terminal_sensors
     problem = StagewiseNLP(
         nlp=nlp,
         objective=ca.Function("horizon_stagewise_objective", [x, p], [objective], ["x", "p"], ["objective"]),
@@ -551,11 +545,11 @@ class _PathRows:
         return np.concatenate(idx) if idx else np.zeros(0, dtype=int)
 
 
-def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int, terminal_sensors=None) -> tuple:
+def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int) -> tuple:
     """The objective (to maximise) of node states ``s``, and each team's final information entries.
 
-    The final node counts its own ``m`` measurements and the terminal ones, of each team's
-    kinds, or the terminal ones of ``terminal_sensors`` where a team's differ.
+    The final node counts its own ``m`` measurements and the terminal ones (a masked team's
+    of the terminal masks).
     """
     span, H = int(sum(blocks)), len(blocks)
     objective = ca.SX(0)
@@ -572,11 +566,10 @@ def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int, term
             objective += sym.weights[i] * m * shaping / span
         if j == H - 1:
             for i in range(N):
-                own = tuple(dynamics.team_sensors[i])
-                if terminal_sensors is None or tuple(terminal_sensors[i]) == own:
-                    final = INFO[3 * i : 3 * i + 3] + (m + sym.tail) * dynamics.fim_entries(X, Y, i)
+                if is_masked(dynamics.team_sensors[i]):
+                    final = INFO[3 * i : 3 * i + 3] + m * dynamics.fim_entries(X, Y, i, j) + sym.tail * dynamics.fim_entries(X, Y, i, H)
                 else:
-                    final = INFO[3 * i : 3 * i + 3] + m * dynamics.fim_entries(X, Y, i) + sym.tail * dynamics.fim_entries(X, Y, i, terminal_sensors[i])
+                    final = INFO[3 * i : 3 * i + 3] + (m + sym.tail) * dynamics.fim_entries(X, Y, i, j)
                 finals.append(final)
                 objective += ca.log(final[0] * final[2] - final[1] ** 2)
     return objective, finals

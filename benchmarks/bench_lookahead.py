@@ -28,7 +28,8 @@ weighted by the time left, ``prox0`` without the proximal term of the warm solve
 counting 80 / no / 480 / 960 measurements instead of 240, ``joint`` one NLP for every team (``split_teams=False``), ``ipopt-adaptive`` IPOPT's cold starts and
 rescues with ``mu_strategy = "adaptive"``, ``alloc-current`` a dynamic team's terminal measurements of the step's
 allocation (``terminal_allocation="current"``, the planner before 2026-12-20) instead of eq. (21)'s at the final node,
-``alloc-nodes`` every node's measurements of eq. (21)'s allocation at the previous plan's nodes too (``"nodes"``). Horizon runs take 2-50 ms a step
+``alloc-nodes`` every node's measurements of eq. (21)'s allocation at the previous plan's nodes too (``"nodes"``),
+``steps`` the information term the mean of each planned step's own log det (``criterion="steps"``). Horizon runs take 2-50 ms a step
 on two shared cores (fatrop, H = 20, no JIT): all shipped scenarios, one seed, 2000 steps,
 about 10 minutes with two workers (dynamic12, 12 UAVs, is most of it).
 """
@@ -74,6 +75,7 @@ VARIANTS = {
     "ipopt-adaptive": {"ipopt_options": {"mu_strategy": "adaptive"}},
     "alloc-current": {"terminal_allocation": "current"},
     "alloc-nodes": {"terminal_allocation": "nodes"},
+    "steps": {"criterion": "steps"},
 }
 """Horizon planner settings compared (``RecedingHorizonPlanner`` keyword arguments); ``today`` is the default planner."""
 

@@ -701,6 +701,11 @@ def test_run_horizon_with_the_solver_options(tmp_path):
                    "--terminal-allocation", "current", "--out", str(tmp_path / "ta"), "-q")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "ta").metadata["terminal_allocation"] == "current"
+    assert SimulationResult.load(tmp_path / "ta").metadata["criterion"] == "sum"
+    proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
+                   "--criterion", "steps", "--out", str(tmp_path / "cr"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert SimulationResult.load(tmp_path / "cr").metadata["criterion"] == "steps"
     for extra in (["--cold-start", "fatrop"], ["--proximal", "0.1"]):
         bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "2", "--solver", "ipopt", *extra,
                       "--out", str(tmp_path / "badip"))

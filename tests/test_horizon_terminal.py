@@ -41,12 +41,14 @@ def _log_clear(distance, scale):
     return math.log(-math.expm1(-distance / scale))
 
 
-def expected_objective(scenario, planner, P, S, priors, pos, terminal, team_sensors=None, node_sensors=None, terminal_sensors=None) -> float:
+def expected_objective(scenario, planner, P, S, priors, pos, terminal, team_sensors=None, node_sensors=None, terminal_sensors=None,
+                       criterion="sum") -> float:
     """The objective at node positions ``pos`` (H, U, 2), m, computed here from the models alone.
 
     ``team_sensors``: each team's kinds at the step (default its own); ``node_sensors[j]``:
     each team's kinds of node ``j``'s measurements, ``terminal_sensors``: of the ``terminal``
-    measurements at the final node (default the step's).
+    measurements at the final node (default the step's). ``criterion="steps"``: the information
+    term is ``(sum_j m_j log det(Phi_j / scale) + M log det(Phi_terminal / scale)) / (span + M)``.
     """
     noise = scenario.noise
     blocks, span = planner.blocks, planner.span
@@ -63,12 +65,16 @@ def expected_objective(scenario, planner, P, S, priors, pos, terminal, team_sens
         scale = gathered if gathered > 0 else planned
         w = planned / (planned + gathered)
         info = priors[i].copy()
-        shaping = 0.0
+        shaping = steps = 0.0
         for j, m in enumerate(blocks):
             Pj = pos[j]
-            info = info + m * hybrid_fim(Pj[own], sensors if node_sensors is None else node_sensors[j][i], S[i], noise)
+            F_j = hybrid_fim(Pj[own], sensors if node_sensors is None else node_sensors[j][i], S[i], noise)
+            info = info + m * F_j
+            steps += m * math.log(np.linalg.det(F_j / scale))
             if j == len(blocks) - 1:
-                info = info + terminal * hybrid_fim(Pj[own], sensors if terminal_sensors is None else terminal_sensors[i], S[i], noise)
+                F_t = hybrid_fim(Pj[own], sensors if terminal_sensors is None else terminal_sensors[i], S[i], noise)
+                info = info + terminal * F_t
+                steps += terminal * math.log(np.linalg.det(F_t / scale))
             r = np.linalg.norm(Pj[own] - S[i], axis=1) / km
             value = -math.log(np.sum(r ** team.beta))
             for a in own:
@@ -80,7 +86,8 @@ def expected_objective(scenario, planner, P, S, priors, pos, terminal, team_sens
                 for b in np.flatnonzero(team_of != i):
                     value += _log_clear(np.linalg.norm(Pj[a] - Pj[b]) / km, scenario.clearance / km)
             shaping += m * value
-        total += math.log(np.linalg.det(info / scale)) + w * shaping / span
+        information = math.log(np.linalg.det(info / scale)) if criterion == "sum" else steps / (span + terminal)
+        total += information + w * shaping / span
     return total
 
 
@@ -128,12 +135,16 @@ def _masks(kinds_by_column) -> np.ndarray:
     return np.concatenate([sensor_masks(kinds) for kinds in kinds_by_column], axis=1)
 
 
-def test_a_dynamic_teams_kinds_node_by_node_in_both_forms_against_an_independent_computation(fig1e_state):
-    """Team 1 dynamic: its kinds differ from node to node and at the terminal; team 2 keeps its own, one NLP for all."""
+@pytest.mark.parametrize("criterion", ["sum", "steps"])
+def test_a_dynamic_teams_kinds_node_by_node_in_both_forms_against_an_independent_computation(fig1e_state, criterion):
+    """Team 1 dynamic: its kinds differ from node to node and at the terminal; team 2 keeps its own, one NLP for all.
+
+    With ``criterion="steps"`` (fig1e is instantaneous; the priors then play no part) the same, of each step's log det.
+    """
     scenario, state = fig1e_state
     scenario = scenario.replace(teams=(scenario.teams[0].replace(sensors=DYNAMIC), scenario.teams[1]))
-    lifted = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all")
-    stage = RecedingHorizonPlanner(scenario, horizon=20)
+    lifted = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all", criterion=criterion)
+    stage = RecedingHorizonPlanner(scenario, horizon=20, criterion=criterion)
     P, H, S, ts, priors = check_plan_inputs(lifted.layout, *state)
     assert lifted.structure_sensors(ts) == ((MASKED,) * 3, ts[1])
     combos = [("SC", "SC", "AOA"), ("TDOA", "TDOA", "AOA"), ("AOA", "AOA", "AOA"), ("SC", "AOA", "SC"), ("TDOA", "TDOA", "TDOA")]
@@ -141,8 +152,10 @@ def test_a_dynamic_teams_kinds_node_by_node_in_both_forms_against_an_independent
     terminal = (("TDOA", "AOA", "TDOA"), ts[1])
     rollout = lifted._rollout(P, H, S, ts)
     psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
-    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, nodes, terminal)
-    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240, ts), rel=1e-3)  # the kinds matter here
+    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, nodes, terminal, criterion)
+    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, criterion=criterion), rel=1e-3)  # the kinds matter
+    other_criterion = {"sum": "steps", "steps": "sum"}[criterion]
+    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, nodes, terminal, other_criterion), rel=1e-3)
     for planner in (lifted, stage):
         planner._team_sensors_now = ts
         planner._masks_now = _masks([a + b for a, b in nodes + [terminal]])
@@ -195,6 +208,29 @@ def test_a_dynamic_team_plans_with_the_allocation_at_the_last_plans_nodes(fig2):
     assert all(t._masks_now is None for t in planner.team_planners())
     with pytest.raises(ValueError, match="terminal_allocation must be one of"):
         RecedingHorizonPlanner(fixed, horizon=4, terminal_allocation="next")
+
+
+def test_steps_criterion_of_fixed_teams_and_its_checks(fig1e_state):
+    """``criterion="steps"`` with fixed teams in both forms against numpy; refused in cumulative mode and when unknown."""
+    scenario, state = fig1e_state
+    lifted = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all", criterion="steps")
+    stage = RecedingHorizonPlanner(scenario, horizon=20, criterion="steps")
+    P, H, S, ts, priors = check_plan_inputs(lifted.layout, *state)
+    for planner in (lifted, stage):
+        planner._team_sensors_now = ts
+    p = lifted._parameters(P, H, S, priors)
+    rollout = lifted._rollout(P, H, S, ts)
+    psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
+    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, criterion="steps")
+    prob = lifted.problem(ts)
+    assert float(prob.objective(pack(prob, psi, pos, p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    nlp = stage.problem(ts)
+    assert nlp.structure["criterion"] == "steps"
+    assert float(nlp.objective(nlp.from_nodes(H, rollout[stage._ends], p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    with pytest.raises(ValueError, match="needs information = 'instantaneous'"):
+        RecedingHorizonPlanner(scenario.replace(information="cumulative"), horizon=4, criterion="steps")
+    with pytest.raises(ValueError, match="criterion must be one of"):
+        RecedingHorizonPlanner(scenario, horizon=4, criterion="mean")
 
 
 def test_time_left_needs_the_steps_left_and_checks_its_arguments():

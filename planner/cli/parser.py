@@ -199,6 +199,9 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
                         help="the sensors of a dynamic team's planned measurements in the horizon NLP: the terminal ones of eq. (21)'s "
                              "allocation at the last plan's final node (final), those and every node's at the last plan's nodes "
                              "(nodes), or the step's allocation everywhere (current) (default: final)")
+    parser.add_argument("--criterion", choices=("sum", "steps"), default="sum",
+                        help="the horizon NLP's information term: log det of all the information the plan gathers (sum), or the "
+                             "mean of each planned step's own log det (steps; instantaneous scenarios only) (default: sum)")
     parser.add_argument("--terminal", choices=("fixed", "time_left"), default="fixed",
                         help="what the horizon's final node counts for the rest of the mission: three spans of measurements, "
                              "or the steps the run has left after the span (default: fixed)")

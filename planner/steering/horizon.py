@@ -215,6 +215,13 @@ class RecedingHorizonPlanner:
         node's too of eq. (21) at the previous plan's node nearest in time; ``"current"``, the
         step's allocation everywhere (:func:`~planner.steering.horizon_forms.planned_masks`).
         Fixed teams are the same either way.
+    criterion : {"sum", "steps"}
+        The NLP's information term: ``"sum"`` (default), ``log det`` of all the information
+        the plan gathers (the nodes' and the terminal measurements together, with the
+        prior); ``"steps"``, the mean over the planned steps (terminal ones included) of each
+        step's own ``log det``, what the estimate of an ``information = "instantaneous"``
+        scenario has at that step (refused otherwise). Both reduce to the myopic objective
+        for one step.
     """
 
     def __init__(
@@ -241,6 +248,7 @@ class RecedingHorizonPlanner:
         proximal: float | None = None,
         split_teams: bool = True,
         terminal_allocation: str = "final",
+        criterion: str = "sum",
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
@@ -249,6 +257,7 @@ class RecedingHorizonPlanner:
             hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
             ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
             rescue=rescue, cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation,
+            criterion=criterion,
         )
         self.scenario = scenario
         self._settings = settings.arguments
@@ -281,7 +290,7 @@ class RecedingHorizonPlanner:
         self._previous_problem = self._previous_blocks = self._previous_headings = self._form_of_previous = None
         self._constraints = None  # (keep_uavs, sep_pairs) in force
         self._team_sensors_now = self._masks_now = None
-        self.terminal_allocation = settings.terminal_allocation
+        self.terminal_allocation, self.criterion = settings.terminal_allocation, settings.criterion
         self._planned_nodes = None  # (blocks, (H, U, 2) nodes) of the last accepted plan (planned_masks)
         self.builds = 0
         self.jit_used = False  # the last solve ran compiled callbacks

@@ -197,7 +197,8 @@ class LiftedForm:
 
     def problem(self, team_sensors, constraints):
         pl = self.planner
-        return _build(tuple(team_sensors), pl.layout.threat_centers.shape[0], pl.blocks, pl.geometry_counts, pl._ipopt_items, *constraints)
+        return _build(tuple(team_sensors), pl.layout.threat_centers.shape[0], pl.blocks, pl.geometry_counts, pl._ipopt_items, *constraints,
+                      criterion=pl.criterion)
 
     def nodes(self, problem, x):
         return unpack(problem, x)
@@ -275,7 +276,7 @@ class StagewiseForm:
         pl = self.planner
         return build_stagewise(tuple(team_sensors), pl.blocks, pl.layout.threat_centers.shape[0], keep_uavs=tuple(constraints[0]),
                                sep_pairs=tuple(constraints[1]), escape_pairs=tuple(constraints[2]), jit=self.jit, inequality_scale=INEQUALITY_SCALE,
-                               **dict(pl.geometry_counts))
+                               criterion=pl.criterion, **dict(pl.geometry_counts))
 
     def nodes(self, problem, x):
         psi, pos, _ = problem.states_of(x)

@@ -95,7 +95,7 @@ class _Problem:
 
 @lru_cache(maxsize=64)
 def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_counts: tuple, ipopt_items: tuple, keep_uavs=None, sep_pairs=None,
-           escape_pairs=None) -> _Problem:
+           escape_pairs=None, criterion: str = "sum") -> _Problem:
     """Multiple-shooting NLP with the information matrices lifted into variables.
 
     Variables, step by step: headings ``psi`` (U), east and north positions (U each, km);
@@ -107,7 +107,9 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
     parameter appended to the others (:func:`~planner.steering.nlp_geometry.geometry_rows`).
     A team whose kinds are :data:`~planner.steering.nlp_parameters.MASKED` measures node
     by node the kinds of the parameters' masks, as in
-    :func:`~planner.steering.stagewise_nlp.build_stagewise`.
+    :func:`~planner.steering.stagewise_nlp.build_stagewise`. ``criterion``: the information
+    term, as :func:`~planner.steering.stagewise_dynamics.stagewise_objective`'s (``"steps"``:
+    the lifted entries, still the sum, leave the objective).
     """
     t0 = time.perf_counter()
     sizes = [len(s) for s in team_sensors]
@@ -144,10 +146,14 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         # m measurements, counted at the node (the arc's end); the terminal ones at the last.
         weight = m + (sym.tail if k == Hn - 1 else 0)
         for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, sym, k)):
+            terminal = fim
             if k == Hn - 1 and is_masked(team_sensors[i]):  # the terminal measurements of the terminal masks
-                info_sum[i] = info_sum[i] + m * fim + sym.tail * sym.team_fim(KM * Pk[rows[i], :], i, rows[i], team_sensors[i], Hn)
+                terminal = sym.team_fim(KM * Pk[rows[i], :], i, rows[i], team_sensors[i], Hn)
+                info_sum[i] = info_sum[i] + m * fim + sym.tail * terminal
             else:
                 info_sum[i] = info_sum[i] + weight * fim
+            if criterion == "steps":
+                objective += (m * _log_det(fim / sym.scales[i]) + (sym.tail * _log_det(terminal / sym.scales[i]) if k == Hn - 1 else 0)) / (sum(blocks) + sym.tail)
             objective += weights[i] * m * shaping / sum(blocks)
         for block in _clearances(X[k], Y[k], S, sym.radii, team_of, keep_uavs, sep_pairs, sym.min_sep):
             add(block, 1.0, np.inf)
@@ -165,7 +171,8 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         consistent.append(entries)
         add(lifted[i] - entries, 0.0, 0.0)
         a, b, c = lifted[i][0], lifted[i][1], lifted[i][2]
-        objective += ca.log(a * c - b * b)
+        if criterion == "sum":
+            objective += ca.log(a * c - b * b)
 
     x = ca.vertcat(*[ca.vertcat(psi[k], X[k], Y[k]) for k in range(Hn)], *lifted)
     problem = _lifted_problem(x, sym.vector(), objective, consistent, out, ipopt_items, U=U, N=N, Hn=Hn, n_escape=n_escape)
@@ -195,6 +202,10 @@ def _lifted_problem(x, p, objective, consistent, rows, ipopt_items, *, U, N, Hn,
         build_time=0.0,
         n_escape=n_escape,
     )
+
+
+def _log_det(F) -> ca.SX:
+    return ca.log(F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0])
 
 
 def _team_terms(Pk, rows, team_sensors, sym, node: int) -> list:

@@ -26,6 +26,10 @@ DEFAULT_PROXIMAL = 1e-3
 TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
+CRITERIA = ("sum", "steps")
+"""What the horizon NLP's information term is (``criterion``): the log det of all the information
+the plan gathers, or the mean over the planned steps of each step's own log det."""
+
 TERMINAL_ALLOCATIONS = ("final", "nodes", "current")
 """The kinds of a dynamic team's planned measurements (``terminal_allocation``): the terminal ones
 of eq. (21) at the previous plan's final node, those and every node's at the previous plan's
@@ -87,6 +91,7 @@ class HorizonSettings:
     proximal: float
     split_teams: bool
     terminal_allocation: str
+    criterion: str
     arguments: dict
 
 
@@ -113,7 +118,7 @@ def _check_blocks(blocks, horizon: int) -> tuple:
 
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
                      terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start,
-                     proximal=None, split_teams=True, terminal_allocation="final") -> HorizonSettings:
+                     proximal=None, split_teams=True, terminal_allocation="final", criterion="sum") -> HorizonSettings:
     """Check the planner's options (raising on the first bad one) and fill in their defaults."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
@@ -128,6 +133,11 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         raise ValueError("terminal_steps applies to terminal='fixed'; terminal='time_left' counts the steps left in the mission")
     if terminal_allocation not in TERMINAL_ALLOCATIONS:
         raise ValueError(f"terminal_allocation must be one of {TERMINAL_ALLOCATIONS}, got {terminal_allocation!r}")
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+    if criterion == "steps" and scenario.information != "instantaneous":
+        raise ValueError("criterion='steps' is each step's own information: it needs information = 'instantaneous' "
+                         f"(this scenario's is {scenario.information!r}; use criterion='sum')")
     if jit and solver != "fatrop":
         raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
     if constraint_set is None:
@@ -147,7 +157,8 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
                      min_separation=min_separation, hard_threats=hard_threats, warm_start=warm_start, blocks=blocks,
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
                      circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue,
-                     cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation)
+                     cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation,
+                     criterion=criterion)
     full = _check_blocks(blocks, int(horizon))
     circle_blocks = None
     if circle_horizon is not None:
@@ -161,7 +172,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
         terminal=terminal, cold_start=cold_start, proximal=weight, split_teams=bool(split_teams),
-        terminal_allocation=terminal_allocation, arguments=arguments,
+        terminal_allocation=terminal_allocation, criterion=criterion, arguments=arguments,
     )
 
 

@@ -1,4 +1,4 @@
-"""The stage-wise horizon NLP's dynamics (:mod:`planner.steering.stagewise_nlp`): a node's state from the last.
+"""The stage-wise horizon NLP's dynamics (:mod:`planner.steering.stagewise_nlp`), a node's state from the last, and its objective.
 
 A state is ``(X, Y, PSI, INFO)``: east and north positions (km) and headings of every UAV,
 then each team's normalised information entries ``(a, b, c)`` gathered before the node. A
@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import casadi as ca
 
+from models.objective import range_force_sx, soft_factors_sx
+
 from .horizon_nlp import KM
+from .nlp_parameters import is_masked
 
 
 class StageDynamics:
@@ -53,3 +56,49 @@ class StageDynamics:
         else:
             INFOn = INFO + int(self.blocks[k - 1]) * ca.vertcat(*[self.fim_entries(X, Y, i, k - 1) for i in range(self.N)])
         return ca.vertcat(Xn, Yn, PSI + uk, INFOn)
+
+
+def _log_det(entries) -> ca.SX:
+    return ca.log(entries[0] * entries[2] - entries[1] ** 2)
+
+
+def stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int, criterion: str = "sum") -> tuple:
+    """The objective (to maximise) of node states ``s``, and each team's final information entries.
+
+    The shaping terms (range force, soft factors) of every node, weighted by its steps, and
+    the information term. ``criterion="sum"``: ``log det`` of the final information, the
+    prior and every node's ``m`` measurements with the terminal ones at the final node (a
+    masked team's of the terminal masks). ``"steps"``: the mean over the planned steps of each
+    one's own ``log det``, ``sum_j m_j log det Phi_j + M log det Phi_terminal`` over ``span + M``.
+    """
+    span, H = int(sum(blocks)), len(blocks)
+    objective = ca.SX(0)
+    finals = []
+    total = span + sym.tail
+    for j in range(H):
+        X, Y, _, INFO = dynamics.split(s[j])
+        Pk = ca.horzcat(X, Y)
+        m = int(blocks[j])
+        for i in range(N):
+            others = [r for r in range(U) if r not in rows[i]]
+            other = Pk[others, :] if others else ca.SX(0, 2)
+            P_i = Pk[rows[i], :]
+            shaping = -range_force_sx(P_i, S[i, :].T, sym.betas[i]) + soft_factors_sx(P_i, sym.centers, sym.kappas, other, sym.rho)
+            objective += sym.weights[i] * m * shaping / span
+            if criterion == "steps" and j < H - 1:
+                objective += m * _log_det(dynamics.fim_entries(X, Y, i, j)) / total
+        if j == H - 1:
+            for i in range(N):
+                own = dynamics.fim_entries(X, Y, i, j)
+                if is_masked(dynamics.team_sensors[i]):
+                    terminal = dynamics.fim_entries(X, Y, i, H)
+                    final = INFO[3 * i : 3 * i + 3] + m * own + sym.tail * terminal
+                else:
+                    terminal = own
+                    final = INFO[3 * i : 3 * i + 3] + (m + sym.tail) * own
+                finals.append(final)
+                if criterion == "steps":
+                    objective += (m * _log_det(own) + sym.tail * _log_det(terminal)) / total
+                else:
+                    objective += _log_det(final)
+    return objective, finals

@@ -68,16 +68,14 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from models.objective import range_force_sx, soft_factors_sx
-
 from .._kernel import BufferedFunction
 from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflation, _team_rows
 from .jit import compiled_nlp
 from .nlp_geometry import geometry_rows
-from .nlp_parameters import Rows, is_masked, mask_nodes, parameter_symbols
+from .nlp_parameters import Rows, mask_nodes, parameter_symbols
 from .row_weights import weighted_nlp
 from .stagewise_bounds import tightened, violation_of
-from .stagewise_dynamics import StageDynamics
+from .stagewise_dynamics import StageDynamics, stagewise_objective
 
 log = logging.getLogger(__name__)
 
@@ -399,6 +397,7 @@ def build_stagewise(
     jit: bool = False,
     inequality_scale: float = INEQUALITY_SCALE,
     control_scale: float = 1.0,
+    criterion: str = "sum",
 ) -> StagewiseNLP:
     """Build (once per structure) the stage-wise horizon NLP.
 
@@ -427,6 +426,8 @@ def build_stagewise(
     jit : bool
         Compile the callbacks (cached on disk, :func:`jit_cache_dir`); falls back to the
         virtual machine where no compiler works (see :meth:`StagewiseNLP.jit_used`).
+    criterion : {"sum", "steps"}
+        The information term (:func:`~planner.steering.stagewise_dynamics.stagewise_objective`).
     Returns
     -------
     StagewiseNLP
@@ -458,7 +459,7 @@ def build_stagewise(
 
     rows_of = _PathRows(sym, dynamics, S, team_of, keep_uavs, sep_pairs, escape_pairs, inflation, counts, nofly_smoothing)
     collected, dyn_rows, path_rows, smooth_rows = rows_of.collect(state0, u, s, inequality_scale, control_scale)
-    objective, finals = _stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N)
+    objective, finals = stagewise_objective(sym, dynamics, s, S, blocks, rows, U, N, criterion)
 
     x = ca.vertcat(*[ca.vertcat(u[k], s[k]) for k in range(H)])
     g = ca.vertcat(*collected.g)
@@ -471,7 +472,7 @@ def build_stagewise(
     structure = {"team_sensors": team_sensors, "blocks": tuple(blocks), "n_threats": n_threats, "keep_uavs": keep_uavs,
                  "sep_pairs": sep_pairs, "escape_pairs": escape_pairs, "n_circles": n_circles, "n_nofly": n_nofly,
                  "nofly_edges": nofly_edges, "n_area": n_area, "area_edges": area_edges, "nofly_smoothing": nofly_smoothing,
-                 "inequality_scale": inequality_scale, "control_scale": control_scale}
+                 "inequality_scale": inequality_scale, "control_scale": control_scale, "criterion": criterion}
     problem = StagewiseNLP(
         nlp=nlp,
         objective=ca.Function("horizon_stagewise_objective", [x, p], [objective], ["x", "p"], ["objective"]),
@@ -543,36 +544,6 @@ class _PathRows:
             if is_smooth:
                 smooth.extend(idx[-1].tolist())
         return np.concatenate(idx) if idx else np.zeros(0, dtype=int)
-
-
-def _stagewise_objective(sym, dynamics, s, S, blocks, rows, U: int, N: int) -> tuple:
-    """The objective (to maximise) of node states ``s``, and each team's final information entries.
-
-    The final node counts its own ``m`` measurements and the terminal ones (a masked team's
-    of the terminal masks).
-    """
-    span, H = int(sum(blocks)), len(blocks)
-    objective = ca.SX(0)
-    finals = []
-    for j in range(H):
-        X, Y, _, INFO = dynamics.split(s[j])
-        Pk = ca.horzcat(X, Y)
-        m = int(blocks[j])
-        for i in range(N):
-            others = [r for r in range(U) if r not in rows[i]]
-            other = Pk[others, :] if others else ca.SX(0, 2)
-            P_i = Pk[rows[i], :]
-            shaping = -range_force_sx(P_i, S[i, :].T, sym.betas[i]) + soft_factors_sx(P_i, sym.centers, sym.kappas, other, sym.rho)
-            objective += sym.weights[i] * m * shaping / span
-        if j == H - 1:
-            for i in range(N):
-                if is_masked(dynamics.team_sensors[i]):
-                    final = INFO[3 * i : 3 * i + 3] + m * dynamics.fim_entries(X, Y, i, j) + sym.tail * dynamics.fim_entries(X, Y, i, H)
-                else:
-                    final = INFO[3 * i : 3 * i + 3] + (m + sym.tail) * dynamics.fim_entries(X, Y, i, j)
-                finals.append(final)
-                objective += ca.log(final[0] * final[2] - final[1] ** 2)
-    return objective, finals
 
 
 def _rollout(dynamics, state0, p, U: int, H: int, control_scale: float) -> ca.Function:

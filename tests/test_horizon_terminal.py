@@ -210,6 +210,43 @@ def test_a_dynamic_team_plans_with_the_allocation_at_the_last_plans_nodes(fig2):
         RecedingHorizonPlanner(fixed, horizon=4, terminal_allocation="next")
 
 
+def test_the_planned_allocations_avoid_the_sensors_that_are_out(fig2):
+    """``sensors_out``: eq. (21) at the last plan's nodes with the out kinds not allowed (as the step's allocation), and
+    without the restriction where nothing permissible avoids them; the closed loop sets it from its dropout events."""
+    from planner.allocation import allocate
+    from planner.events import SensorDropout
+
+    team = fig2.replace(teams=(fig2.teams[0],), events=())
+    S = np.array([team.teams[0].initial_guess])
+    first = ("SC", "SC", "SC")
+    planner = RecedingHorizonPlanner(team, horizon=20, terminal_allocation="nodes")
+    plan = planner.plan(team.uav_positions, team.uav_headings, S, first)
+    free = allocate(plan.trajectory[-1], S[0], team.noise)
+    out_kind = free[0]
+    planner.sensors_out = {0: frozenset({out_kind})}
+    planner.plan(plan.positions, plan.headings, S, first)
+    allowed = [frozenset({"AOA", "TDOA", "SC"}) - {out_kind}, None, None]
+    wanted = allocate(plan.trajectory[-1], S[0], team.noise, allowed=allowed)
+    assert wanted[0] != out_kind and wanted != free
+    np.testing.assert_array_equal(planner._masks_now[:, 60:], sensor_masks(wanted))
+    assert planner._masks_now[0, 3 * np.arange(21) + ("AOA", "TDOA", "SC").index(out_kind)].max() == 0  # nowhere planned
+    # Every kind of every UAV out: nothing permissible avoids them, the allocation is the free one.
+    planner.discard_plan()
+    planner.plan(team.uav_positions, team.uav_headings, S, first)
+    planner.sensors_out = {j: frozenset({"AOA", "TDOA", "SC"}) for j in range(3)}
+    planner.plan(plan.positions, plan.headings, S, first)
+    np.testing.assert_array_equal(planner._masks_now[:, 60:], sensor_masks(free))
+    # The closed loop passes the dropouts in force, by the planner's UAV indices.
+    dropped = fig2.replace(events=(SensorDropout(uav=4, start=2, stop=3, kind="TDOA"), SensorDropout(uav=1, start=0, kind="SC")))
+    loop_planner = RecedingHorizonPlanner(dropped, horizon=4)
+    simulate(dropped, steps=3, mode="horizon", planner=loop_planner, seed=0)
+    assert loop_planner.sensors_out == {1: frozenset({"SC"}), 4: frozenset({"TDOA"})}  # the last call's, at index 2
+    assert loop_planner.planned_apart  # each team's planner gets its own UAVs', by their index in the team
+    assert [p.sensors_out for p in loop_planner.team_planners()] == [{1: frozenset({"SC"})}, {1: frozenset({"TDOA"})}]
+    simulate(dropped, steps=2, mode="horizon", planner=loop_planner, seed=0)
+    assert loop_planner.sensors_out == {1: frozenset({"SC"})}  # at index 1, before uav 4's
+
+
 def test_steps_criterion_of_fixed_teams_and_its_checks(fig1e_state):
     """``criterion="steps"`` with fixed teams in both forms against numpy; refused in cumulative mode and when unknown."""
     scenario, state = fig1e_state

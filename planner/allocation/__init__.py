@@ -56,6 +56,8 @@ __all__ = [
     "TABLE_I",
     "NoPermissibleCombination",
     "allocate",
+    "allocate_avoiding",
+    "out_of",
     "allocation_dets",
     "auto_method",
     "build_allocation",
@@ -283,3 +285,35 @@ def _codes(combos: tuple[tuple[str, ...], ...]) -> np.ndarray:
     """(C, K) kind indices (:data:`SENSOR_KINDS` order) of a candidate list."""
     index = {k: i for i, k in enumerate(SENSOR_KINDS)}
     return np.array([[index[k] for k in c] for c in combos], dtype=np.int8)
+
+
+def out_of(out: dict, uavs) -> dict:
+    """``out`` (UAV -> the kinds it cannot report, None: all) of the UAVs ``uavs``, keyed by their index among them."""
+    return {j: out[int(u)] for j, u in enumerate(uavs) if int(u) in out}
+
+
+def allocate_avoiding(uav_positions, emitter, noise: NoiseModel, out=None, *, fim_prior=None) -> tuple[str, ...]:
+    """:func:`allocate`, avoiding the kinds that are out unless no permissible combination does.
+
+    ``out``: per UAV (a dict of team indices, or a sequence), the kinds it cannot report
+    (a set; None: every kind); absent or empty: none. A UAV with every sensor out is left
+    free (whatever it is given, it yields nothing). Where no permissible combination avoids
+    them, the allocation without ``allowed`` (the UAVs whose kind is out yield nothing), as
+    the closed loop allocates. Raises ``ValueError`` as :func:`allocate` does (a UAV on the
+    estimate: nothing to choose by).
+    """
+    K = np.shape(uav_positions)[0]
+    if out is None or len(out) == 0:
+        return allocate(uav_positions, emitter, noise, fim_prior=fim_prior)
+    get = out.get if isinstance(out, dict) else (lambda j, default=frozenset(): out[j])
+    missing = object()
+    allowed = []
+    for j in range(K):
+        kinds = get(j, missing)
+        allowed.append(None if kinds is missing or kinds is None or not kinds else frozenset(SENSOR_KINDS) - frozenset(kinds))
+    if all(a is None for a in allowed):
+        return allocate(uav_positions, emitter, noise, fim_prior=fim_prior)
+    try:
+        return allocate(uav_positions, emitter, noise, fim_prior=fim_prior, allowed=allowed)
+    except NoPermissibleCombination:
+        return allocate(uav_positions, emitter, noise, fim_prior=fim_prior)

@@ -22,12 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models._checks import MIN_RANGE, MIN_UAVS, SENSOR_KINDS
+from models._checks import MIN_RANGE, MIN_UAVS
 from models.fim import build_fim
 from models.measure import Measurement, build_measurement_model, wrap_angle
 from models.sensors import ANGLE_KINDS, measurement_size, value_kinds
 
-from ..allocation import NoPermissibleCombination, allocate, first_combination
+from ..allocation import allocate_avoiding, first_combination, out_of
 from ..steering import MyopicPlanner
 from ..steering.horizon_certify import discard_changed, failed_teams, failure_note, others_left_out
 from ..steering.kinematics import keep_out_step
@@ -73,19 +73,9 @@ def allocate_sensors(team: TeamState, reported: np.ndarray, dropped: dict, noise
     prior = team.info_est if use_prior else None
     P = reported[team.uavs]
     try:
-        try:
-            return allocate(P, team.estimate, noise, fim_prior=prior, allowed=_allowed_kinds(team.uavs, dropped) if dropped else None)
-        except NoPermissibleCombination:
-            return allocate(P, team.estimate, noise, fim_prior=prior)
+        return allocate_avoiding(P, team.estimate, noise, out_of(dropped, team.uavs), fim_prior=prior)
     except ValueError:
         return first_combination(len(P))
-
-
-def _allowed_kinds(uavs: np.ndarray, dropped: dict) -> list | None:
-    """The kinds each UAV of a dynamic team may be given while ``dropped`` are out (None: any)."""
-    # A UAV with every sensor out is left free: whatever it is given, it yields nothing.
-    allowed = [frozenset(SENSOR_KINDS) - dropped[int(u)] if dropped.get(int(u)) else None for u in uavs]
-    return allowed if any(a is not None for a in allowed) else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -286,6 +276,8 @@ def _planned(loop: LoopState, faults: Faults, out: StepPlan, mode: str, use_prio
         teams, uavs = loop.plan_teams, loop.plan_uavs
         args = (reported[uavs], H[uavs], loop.estimates[teams], tuple(kinds[i] for i in teams), priors[teams])
     out.planner_args = args
+    if hasattr(loop.planner, "sensors_out"):  # the horizon planner allocates the measurements it plans
+        loop.planner.sensors_out = out_of(faults.dropped, loop.plan_uavs)
     plan = _call_planner(loop.planner, mode, *args, steps_left=steps_left)
     step_P, step_H = plan.positions, plan.headings
     bad = ~(np.all(np.isfinite(step_P), axis=1) & np.isfinite(step_H))

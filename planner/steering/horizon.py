@@ -214,6 +214,8 @@ class RecedingHorizonPlanner:
         they would be made, every node's own of the step's allocation; ``"nodes"``, every
         node's too of eq. (21) at the previous plan's node nearest in time; ``"current"``, the
         step's allocation everywhere (:func:`~planner.steering.horizon_forms.planned_masks`).
+        The planned allocations avoid the kinds in :attr:`sensors_out` (UAV -> the kinds it
+        cannot report, None: all; the closed loop sets it from its sensor-dropout events).
         Fixed teams are the same either way.
     criterion : {"sum", "steps"}
         The NLP's information term: ``"sum"`` (default), ``log det`` of all the information
@@ -292,6 +294,9 @@ class RecedingHorizonPlanner:
         self._team_sensors_now = self._masks_now = None
         self.terminal_allocation, self.criterion = settings.terminal_allocation, settings.criterion
         self._planned_nodes = None  # (blocks, (H, U, 2) nodes) of the last accepted plan (planned_masks)
+        # UAV -> the kinds it cannot report (None: all), which the planned allocations avoid;
+        # the closed loop sets it from its sensor-dropout events before every call.
+        self.sensors_out: dict = {}
         self.builds = 0
         self.jit_used = False  # the last solve ran compiled callbacks
         self.split_teams = settings.split_teams

@@ -26,7 +26,7 @@ import numpy as np
 
 from models.fim import sensor_masks
 
-from ..allocation import allocate
+from ..allocation import allocate_avoiding, out_of
 from .horizon_nlp import _build, _within, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
 from .kinematics import wrap_angle
 from .row_weights import row_weights
@@ -127,9 +127,10 @@ def planned_masks(planner, team_sensors, S, priors, previous: bool = True):
     allocation (:func:`planner.allocation.allocate`, with the gathered information as its
     prior in cumulative mode, as the closed loop allocates) at the previous plan's final
     node, where the measurements the terminal count stands for would be made. ``"nodes"``:
-    each node's own too, at the previous plan's node that ends nearest to it in time. Sensors
-    that are out are not known here: the closed loop's allocation avoids them, this one does not.
-    ``previous=False``: the step's kinds everywhere.
+    each node's own too, at the previous plan's node that ends nearest to it in time. Both
+    avoid the kinds that are out (``planner.sensors_out``, which the closed loop sets from
+    its sensor-dropout events) as the step's allocation does
+    (:func:`~planner.allocation.allocate_avoiding`). ``previous=False``: the step's kinds everywhere.
     """
     scenario = planner.scenario
     dynamic = [team.is_dynamic for team in scenario.teams]
@@ -154,21 +155,22 @@ def planned_masks(planner, team_sensors, S, priors, previous: bool = True):
         if not dynamic[i]:
             continue
         chosen = {}
+        out = out_of(planner.sensors_out, range(sl.start, sl.stop))
         for n in columns:
             node = source[n]
             if node not in chosen:
-                chosen[node] = _allocated(trajectory[node][sl], S[i], scenario.noise, priors[i] if prior else None)
+                chosen[node] = _allocated(trajectory[node][sl], S[i], scenario.noise, priors[i] if prior else None, out)
             if chosen[node] is not None:
                 masks[sl, 3 * n : 3 * n + 3] = chosen[node]
     return masks
 
 
-def _allocated(P, s, noise, prior):
-    """eq. (21)'s kinds at ``P`` as masks, or None (a node not finite, or on the estimate: nothing to choose by)."""
+def _allocated(P, s, noise, prior, out):
+    """eq. (21)'s kinds at ``P`` (avoiding ``out``) as masks, or None (a node not finite, or on the estimate: nothing to choose by)."""
     if not np.all(np.isfinite(P)):
         return None
     try:
-        return sensor_masks(allocate(P, s, noise, fim_prior=prior))
+        return sensor_masks(allocate_avoiding(P, s, noise, out, fim_prior=prior))
     except ValueError:
         return None
 

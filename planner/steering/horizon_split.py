@@ -29,6 +29,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..allocation import out_of
+
 SPLIT_FROM, JOIN_WITHIN = 2.6, 2.2
 """The teams plan apart once every cross-team gap exceeds ``SPLIT_FROM`` reaches, together once one is within ``JOIN_WITHIN``."""
 
@@ -73,6 +75,7 @@ class TeamSplit:
         hp = self.planner
         plans = []
         for i, sl in enumerate(hp.layout.slices):
+            self.team_planner(i).sensors_out = out_of(hp.sensors_out, range(sl.start, sl.stop))
             plans.append(self.team_planner(i)._plan(P[sl], headings[sl], S[i : i + 1], (team_sensors[i],), priors[i : i + 1],
                                                     steps_left=steps_left))
         hp.jit_used = all(p.jit_used for p in self.team_planners)

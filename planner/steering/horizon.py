@@ -43,6 +43,7 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
+from .horizon_constraints import adaptive_constraints
 from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_escape, myopic_rollout, planned_masks
 from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
@@ -398,9 +399,9 @@ class RecedingHorizonPlanner:
         """Keep-out and separation constraints of the NLP.
 
         ``"all"``: every UAV and pair. ``"adaptive"``: those the plan can possibly touch
-        (:func:`_adaptive_constraints`).
+        (:func:`~planner.steering.horizon_constraints.adaptive_constraints`).
         """
-        self._constraints = self._all_constraints() if self.constraint_set == "all" else _adaptive_constraints(self, P, S)
+        self._constraints = self._all_constraints() if self.constraint_set == "all" else adaptive_constraints(self, P, S)
         return self._constraints
 
     # ------------------------------------------------------------------ planning
@@ -590,28 +591,3 @@ class RecedingHorizonPlanner:
             step_length=lay.step_length, max_turn=lay.max_turn, margin=self.myopic.keep_out_margin, commit_band=0.0,
         )
         return new_p, new_h, constrained, np.zeros(lay.n_teams, dtype=bool), trajectory, heading_traj
-
-
-def _adaptive_constraints(planner, P, S) -> tuple:
-    """The keep-outs and pairs of ``constraint_set="adaptive"``: those the plan can possibly touch.
-
-    Over the planned span a UAV moves at most ``span * v T``; a keep-out or a pair that is
-    farther than that (twice that, for a pair) beyond its limit cannot become active. The
-    set in force is kept while it covers what is needed (so it rarely changes and the
-    solver is rarely rebuilt); otherwise it is recomputed with a 50 % reach margin.
-    """
-    lay = planner.layout
-    reach = planner.reach
-    radii = (lay.hard_radii + planner.myopic.keep_out_margin)[lay.team_of_uav]
-    to_centre = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
-    gaps = np.linalg.norm(P[:, None] - P[None], axis=-1) - planner.min_separation
-    pairs = _all_pairs(lay.n_uavs)
-    keep_needed = {j for j in range(lay.n_uavs) if to_centre[j] <= reach}
-    sep_needed = {(a, b) for a, b in pairs if gaps[a, b] <= 2 * reach} if planner.min_separation > 0 else set()
-    if planner._constraints is not None:
-        keep, sep, _ = planner._constraints
-        if keep_needed <= set(keep) and sep_needed <= set(sep):
-            return planner._constraints
-    keep = tuple(j for j in range(lay.n_uavs) if to_centre[j] <= 1.5 * reach)
-    sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach) if planner.min_separation > 0 else ()
-    return keep, sep, planner._escape_pairs(sep)

@@ -143,18 +143,10 @@ def _build(team_sensors, n_threats: int, blocks: tuple[int, ...], geometry_count
         rate = (psi[k] - prev_psi) / m
         add(X[k] - prev_x - step * sum(ca.cos(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
         add(Y[k] - prev_y - step * sum(ca.sin(prev_psi + s * rate) for s in range(1, m + 1)), 0.0, 0.0)
-        # m measurements, counted at the node (the arc's end); the terminal ones at the last.
-        weight = m + (sym.tail if k == Hn - 1 else 0)
         for i, (fim, shaping) in enumerate(_team_terms(Pk, rows, team_sensors, sym, k)):
-            terminal = fim
-            if k == Hn - 1 and is_masked(team_sensors[i]):  # the terminal measurements of the terminal masks
-                terminal = sym.team_fim(KM * Pk[rows[i], :], i, rows[i], team_sensors[i], Hn)
-                info_sum[i] = info_sum[i] + m * fim + sym.tail * terminal
-            else:
-                info_sum[i] = info_sum[i] + weight * fim
-            if criterion == "steps":
-                objective += (m * _log_det(fim / sym.scales[i]) + (sym.tail * _log_det(terminal / sym.scales[i]) if k == Hn - 1 else 0)) / (sum(blocks) + sym.tail)
-            objective += weights[i] * m * shaping / sum(blocks)
+            gathered, value = _node_information(sym, Pk, rows, team_sensors, i, fim, blocks, k, criterion)
+            info_sum[i] = info_sum[i] + gathered
+            objective += value + weights[i] * m * shaping / sum(blocks)
         for block in _clearances(X[k], Y[k], S, sym.radii, team_of, keep_uavs, sep_pairs, sym.min_sep):
             add(block, 1.0, np.inf)
         for expr, lo, hi in geometry_rows(X[k], Y[k], inflation[k], sym.geometry, counts):
@@ -202,6 +194,26 @@ def _lifted_problem(x, p, objective, consistent, rows, ipopt_items, *, U, N, Hn,
         build_time=0.0,
         n_escape=n_escape,
     )
+
+
+def _node_information(sym, Pk, rows, team_sensors, i: int, fim, blocks, k: int, criterion: str) -> tuple:
+    """Team ``i``'s information gathered at node ``k`` (of FIM ``fim``) and its objective term (``criterion="steps"``; else 0).
+
+    ``m`` measurements counted at the node (the arc's end), and the terminal ones at the last
+    (a masked team's of the terminal masks).
+    """
+    m, last = int(blocks[k]), k == len(blocks) - 1
+    if not last:
+        terminal, gathered = None, m * fim
+    elif is_masked(team_sensors[i]):
+        terminal = sym.team_fim(KM * Pk[rows[i], :], i, rows[i], team_sensors[i], len(blocks))
+        gathered = m * fim + sym.tail * terminal
+    else:
+        terminal, gathered = fim, (m + sym.tail) * fim
+    if criterion != "steps":
+        return gathered, 0
+    value = m * _log_det(fim / sym.scales[i]) + (0 if terminal is None else sym.tail * _log_det(terminal / sym.scales[i]))
+    return gathered, value / (sum(blocks) + sym.tail)
 
 
 def _log_det(F) -> ca.SX:

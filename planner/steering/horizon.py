@@ -220,11 +220,11 @@ class RecedingHorizonPlanner:
         Fixed teams are the same either way.
     criterion : {"sum", "steps"}
         The NLP's information term: ``"sum"`` (default), ``log det`` of all the information
-        the plan gathers (the nodes' and the terminal measurements together, with the
-        prior); ``"steps"``, the mean over the planned steps (terminal ones included) of each
-        step's own ``log det``, what the estimate of an ``information = "instantaneous"``
-        scenario has at that step (refused otherwise). Both reduce to the myopic objective
-        for one step.
+        the plan gathers (the nodes' and the terminal measurements together) with the prior;
+        ``"steps"``, the paper's instantaneous criterion (eq. 10, the next step's FIM alone)
+        carried over the horizon: the mean over the planned steps (terminal ones included) of
+        each step's own ``log det``, without the prior; for ``information = "instantaneous"``
+        scenarios only. For one step and no prior both are the myopic objective.
     """
 
     def __init__(

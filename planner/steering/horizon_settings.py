@@ -27,8 +27,8 @@ TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
 CRITERIA = ("sum", "steps")
-"""What the horizon NLP's information term is (``criterion``): the log det of all the information
-the plan gathers, or the mean over the planned steps of each step's own log det."""
+"""What the horizon NLP's information term is (``criterion``): the log det of the prior and all the
+information the plan gathers, or the mean over the planned steps of each step's own log det."""
 
 TERMINAL_ALLOCATIONS = ("final", "nodes", "current")
 """The kinds of a dynamic team's planned measurements (``terminal_allocation``): the terminal ones
@@ -136,7 +136,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
     if criterion not in CRITERIA:
         raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     if criterion == "steps" and scenario.information != "instantaneous":
-        raise ValueError("criterion='steps' is each step's own information: it needs information = 'instantaneous' "
+        raise ValueError("criterion='steps' is the instantaneous criterion over the horizon: it needs information = 'instantaneous' "
                          f"(this scenario's is {scenario.information!r}; use criterion='sum')")
     if jit and solver != "fatrop":
         raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")

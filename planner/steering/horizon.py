@@ -184,6 +184,9 @@ class RecedingHorizonPlanner:
         falls back to the myopic step. fatrop has no feasibility restoration: a shifted start
         that a conservative smooth row rejects (a UAV the myopic step left against a zone)
         would otherwise fall back step after step (plans say which solver gave them, ``solver``).
+        Not the retry of a cold start whose solves all failed, from the safety layer's escape
+        (status ``"...; escape: ..."``, :func:`~planner.steering.horizon_forms.from_escape`),
+        which runs either way and with either solver and is taken only where it converges.
     cold_start : {"ipopt", "fatrop"}
         fatrop only: the solver of a cold start (the first plan, and every plan after a
         fallback, a ``reset`` or a change of constraint set). ``"ipopt"`` (default): IPOPT on

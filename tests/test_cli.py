@@ -706,6 +706,10 @@ def test_run_horizon_with_the_solver_options(tmp_path):
                    "--criterion", "steps", "--out", str(tmp_path / "cr"), "-q")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "cr").metadata["criterion"] == "steps"
+    proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
+                   "--solve-timeout", "30", "--out", str(tmp_path / "wd"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert SimulationResult.load(tmp_path / "wd").metadata["solve_timeout"] == 30.0
     for extra in (["--cold-start", "fatrop"], ["--proximal", "0.1"]):
         bad = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "2", "--solver", "ipopt", *extra,
                       "--out", str(tmp_path / "badip"))

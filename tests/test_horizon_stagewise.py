@@ -560,6 +560,56 @@ print(plan.success, plan.solver, plan.fallback)
     assert done.stdout.split() == ["True", "ipopt", "False"]
 
 
+def test_the_watchdog_gives_up_the_solve_fatrop_never_returns_from():
+    """``solve_timeout=2``: the same cold fatrop solve (``cold_start="fatrop"``, ``proximal=0``, which never returned
+    within 60 s) is given up after 2 s, its child process restarted, and the rescue's IPOPT plans."""
+    import subprocess
+    import sys
+
+    from conftest import SCENARIOS
+
+    code = f"""
+import time
+import numpy as np
+from planner import RecedingHorizonPlanner, load_scenario, simulate
+scenario = load_scenario({str(SCENARIOS / "fig1a_sc_sc.toml")!r})
+r = simulate(scenario, steps=1200, seed=0)
+k = 1200
+planner = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options={{"max_wall_time": 5.0}}, cold_start="fatrop", proximal=0.0,
+                                 solve_timeout=2.0)
+sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
+t0 = time.perf_counter()
+plan = planner.plan(r.positions[k], r.headings[k], r.estimates[k], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
+took = time.perf_counter() - t0
+watchdogs = [p.watchdog for p in planner.team_planners()] if planner.planned_apart else [planner.watchdog]
+print(plan.success, plan.solver, plan.fallback, sum(w.timeouts for w in watchdogs), took < 60)
+print(plan.status)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].split() == ["True", "ipopt", "False", "1", "True"]
+    assert "Timeout (watchdog) after 2 s" in lines[1]
+
+
+def test_the_watchdog_solves_as_in_process_and_checks_its_limit():
+    """Through the child process: the same closed loop to the last bit; a limit must be positive and for fatrop."""
+    scenario = load("fig1a_sc_sc.toml")
+    ref = simulate(scenario, steps=25, mode="horizon", seed=0, planner=RecedingHorizonPlanner(scenario, horizon=20))
+    planner = RecedingHorizonPlanner(scenario, horizon=20, solve_timeout=30.0)
+    got = simulate(scenario, steps=25, mode="horizon", seed=0, planner=planner)
+    np.testing.assert_array_equal(got.positions, ref.positions)
+    assert list(got.solver_status) == list(ref.solver_status) and list(got.solver_iterations) == list(ref.solver_iterations)
+    assert got.metadata["solve_timeout"] == 30.0 and ref.metadata["solve_timeout"] is None
+    watchdogs = [p.watchdog for p in planner.team_planners()] if planner.planned_apart else [planner.watchdog]
+    assert all(w.starts == 1 and w.timeouts == 0 for w in watchdogs)
+    for w in watchdogs:
+        w.close()
+    for bad, match in (({"solve_timeout": 0.0}, "solve_timeout must be > 0"), ({"solve_timeout": 1.0, "solver": "ipopt"}, "applies to solver='fatrop'")):
+        with pytest.raises(ValueError, match=match):
+            RecedingHorizonPlanner(scenario, horizon=4, **bad)
+
+
 def test_a_cold_start_begins_with_the_step_the_safety_layer_would_fly():
     """A wall 250 m ahead of the middle UAV: the safety layer turns its myopic step 10 deg the other
     way; the rollout a cold start begins from takes that step (not the raw myopic one), and asking

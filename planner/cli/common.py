@@ -296,6 +296,9 @@ def _horizon_options(args) -> dict:
     allocation = getattr(args, "terminal_allocation", "final")
     if allocation != "final":
         options["terminal_allocation"] = allocation
+    timeout = getattr(args, "solve_timeout", None)
+    if timeout is not None:
+        options["solve_timeout"] = timeout
     criterion = getattr(args, "criterion", "sum")
     if criterion != "sum":
         options["criterion"] = criterion

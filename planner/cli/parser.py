@@ -199,6 +199,9 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
                         help="the sensors of a dynamic team's planned measurements in the horizon NLP: the terminal ones of eq. (21)'s "
                              "allocation at the last plan's final node (final), those and every node's at the last plan's nodes "
                              "(nodes), or the step's allocation everywhere (current) (default: final)")
+    parser.add_argument("--solve-timeout", type=_positive_float, default=None, metavar="S",
+                        help="horizon (fatrop): give up a fatrop solve after S seconds (each runs in a child process; "
+                             "default: no limit)")
     parser.add_argument("--criterion", choices=("sum", "steps"), default="sum",
                         help="the horizon NLP's information term: log det of all the information the plan gathers (sum), or the "
                              "mean of each planned step's own log det (steps; instantaneous scenarios only) (default: sum)")

@@ -43,9 +43,9 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
-from .horizon_constraints import adaptive_constraints
+from .horizon_constraints import adaptive_constraints, all_constraints, escape_pairs
 from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_escape, myopic_rollout, planned_masks
-from .horizon_nlp import DEFAULT_IPOPT, _all_pairs, _build, default_blocks, pack
+from .horizon_nlp import DEFAULT_IPOPT, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
 from .horizon_split import TeamSplit
@@ -54,6 +54,7 @@ from .myopic import MyopicPlanner
 from .nlp_geometry import geometry_of
 from .nlp_parameters import MASKED
 from .stagewise_nlp import SOLVERS, build_stagewise
+from .watchdog import SolveWatchdog
 
 __all__ = ["DEFAULT_IPOPT", "SOLVERS", "TERMINALS", "HorizonPlan", "RecedingHorizonPlanner", "default_blocks"]
 
@@ -224,10 +225,13 @@ class RecedingHorizonPlanner:
     criterion : {"sum", "steps"}
         The NLP's information term: ``"sum"`` (default), ``log det`` of all the information
         the plan gathers (the nodes' and the terminal measurements together) with the prior;
-        ``"steps"``, the paper's instantaneous criterion (eq. 10, the next step's FIM alone)
-        carried over the horizon: the mean over the planned steps (terminal ones included) of
-        each step's own ``log det``, without the prior; for ``information = "instantaneous"``
-        scenarios only. For one step and no prior both are the myopic objective.
+        ``"steps"``, the paper's instantaneous criterion (eq. 10) over the horizon: the mean
+        over the planned steps (terminal ones included) of each step's own ``log det``, without
+        the prior; ``information = "instantaneous"`` only.
+    solve_timeout : float, optional
+        fatrop only: s, the longest a fatrop solve may take, each run in a child process
+        (:mod:`planner.steering.watchdog`; status ``"Timeout (watchdog) after T s"``, then the
+        rescue). Default None: in-process, no limit (README, "Known defect").
     """
 
     def __init__(
@@ -255,6 +259,7 @@ class RecedingHorizonPlanner:
         split_teams: bool = True,
         terminal_allocation: str = "final",
         criterion: str = "sum",
+        solve_timeout: float | None = None,
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
@@ -263,7 +268,7 @@ class RecedingHorizonPlanner:
             hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
             ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
             rescue=rescue, cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation,
-            criterion=criterion,
+            criterion=criterion, solve_timeout=solve_timeout,
         )
         self.scenario = scenario
         self._settings = settings.arguments
@@ -297,6 +302,8 @@ class RecedingHorizonPlanner:
         self._constraints = None  # (keep_uavs, sep_pairs) in force
         self._team_sensors_now = self._masks_now = None
         self.terminal_allocation, self.criterion = settings.terminal_allocation, settings.criterion
+        # fatrop in a child process with a time limit (solve_timeout); one per planner, its teams' planners their own.
+        self.watchdog = None if settings.solve_timeout is None else SolveWatchdog(settings.solve_timeout)
         self._planned_nodes = None  # (blocks, (H, U, 2) nodes) of the last accepted plan (planned_masks)
         # UAV -> the kinds it cannot report (None: all), which the planned allocations avoid;
         # the closed loop sets it from its sensor-dropout events before every call.
@@ -374,9 +381,9 @@ class RecedingHorizonPlanner:
         lifted NLP (IPOPT).
         """
         if constraints is None:
-            constraints = self._constraints or self._all_constraints()
+            constraints = self._constraints or all_constraints(self)
         if len(constraints) == 2:
-            constraints = (*constraints, self._escape_pairs(constraints[1]))
+            constraints = (*constraints, escape_pairs(self, constraints[1]))
         builder = build_stagewise if self.solver == "fatrop" else _build
         info = builder.cache_info()
         problem = self._form.problem(self.structure_sensors(team_sensors), constraints)
@@ -388,23 +395,13 @@ class RecedingHorizonPlanner:
         """Each team's kinds as the NLP's structure: a dynamic team's all :data:`~planner.steering.nlp_parameters.MASKED`."""
         return tuple((MASKED,) * len(kinds) if team.is_dynamic else tuple(kinds) for team, kinds in zip(self.scenario.teams, team_sensors))
 
-    def _all_constraints(self):
-        U = self.layout.n_uavs
-        sep = _all_pairs(U) if self.min_separation > 0 else ()
-        return tuple(range(U)), sep, self._escape_pairs(sep)
-
-    def _escape_pairs(self, sep_pairs) -> tuple:
-        """The separated pairs whose escape circles node 1 keeps apart: all, where the safety layer checks separation."""
-        safety = self.myopic.safety
-        return tuple(sep_pairs) if safety.enforcing and safety.s > 0 else ()
-
     def _constraint_set(self, P, S) -> tuple:
         """Keep-out and separation constraints of the NLP.
 
         ``"all"``: every UAV and pair. ``"adaptive"``: those the plan can possibly touch
         (:func:`~planner.steering.horizon_constraints.adaptive_constraints`).
         """
-        self._constraints = self._all_constraints() if self.constraint_set == "all" else adaptive_constraints(self, P, S)
+        self._constraints = all_constraints(self) if self.constraint_set == "all" else adaptive_constraints(self, P, S)
         return self._constraints
 
     # ------------------------------------------------------------------ planning

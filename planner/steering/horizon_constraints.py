@@ -1,10 +1,23 @@
-"""The receding-horizon planner's adaptive constraint set (``constraint_set="adaptive"``)."""
+"""The receding-horizon planner's constraint sets: every keep-out and pair, or those a plan can touch (``"adaptive"``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .horizon_nlp import _all_pairs
+
+
+def all_constraints(planner) -> tuple:
+    """``(keep_uavs, sep_pairs, escape_pairs)`` of ``constraint_set="all"``: every UAV's keep-out, every pair where separation holds."""
+    U = planner.layout.n_uavs
+    sep = _all_pairs(U) if planner.min_separation > 0 else ()
+    return tuple(range(U)), sep, escape_pairs(planner, sep)
+
+
+def escape_pairs(planner, sep_pairs) -> tuple:
+    """The separated pairs whose escape circles node 1 keeps apart: all, where the safety layer checks separation."""
+    safety = planner.myopic.safety
+    return tuple(sep_pairs) if safety.enforcing and safety.s > 0 else ()
 
 
 def adaptive_constraints(planner, P, S) -> tuple:
@@ -29,4 +42,4 @@ def adaptive_constraints(planner, P, S) -> tuple:
             return planner._constraints
     keep = tuple(j for j in range(lay.n_uavs) if to_centre[j] <= 1.5 * reach)
     sep = tuple((a, b) for a, b in pairs if gaps[a, b] <= 3.0 * reach) if planner.min_separation > 0 else ()
-    return keep, sep, planner._escape_pairs(sep)
+    return keep, sep, escape_pairs(planner, sep)

@@ -32,6 +32,7 @@ from .kinematics import wrap_angle
 from .row_weights import row_weights
 from .stagewise_bounds import relaxed_bounds, violation_of
 from .stagewise_nlp import ACCEPTED, BACKOFF, FATROP_STATUS, FEASIBILITY_TOL, INEQUALITY_SCALE, SUBOPTIMAL, build_stagewise
+from .watchdog import TIMEOUT_STATUS
 
 
 NOTHING_TO_RELAX = "nothing to relax"
@@ -320,7 +321,8 @@ class StagewiseForm:
         such a plan: :meth:`start_plan`). Where the start violates no smooth geometry row there
         is nothing to relax: no solve, not accepted.
         """
-        solver = problem.solver_kernel("fatrop", self.options)
+        watchdog = self.planner.watchdog
+        solver = problem.solver_kernel("fatrop", self.options) if watchdog is None else watchdog.kernel(problem, self.options)
         weights = row_weights(lam_g0, problem.equality)
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)
         bounds, moved = None, 0
@@ -334,6 +336,10 @@ class StagewiseForm:
         controls = problem.control_index.ravel()
         u_start, rho = np.asarray(x0, dtype=float).ravel()[controls], np.full(controls.size, float(proximal))
         x, f, g, _, lam_g, _ = solver(x0, problem.solver_parameters(p, weights, u_start, rho), lbx, ubx, lbg * weights, ubg * weights)
+        jit = problem.jit_used("fatrop") if watchdog is None else solver.jit
+        if watchdog is not None and solver.timed_out:  # given up: nothing to accept
+            return Solution(x0, np.zeros(problem.n_x), np.zeros(problem.n_g), f"{TIMEOUT_STATUS} after {watchdog.timeout:g} s", 0,
+                            time.perf_counter() - t1, -np.inf, -np.inf, False, jit=jit)
         f = f - 0.5 * float(rho @ (x[controls] - u_start) ** 2)  # the objective without the proximal term
         solver_time = time.perf_counter() - t1
         g, lam_g = g / weights, lam_g * weights  # the unweighted rows and their multipliers
@@ -375,7 +381,7 @@ class StagewiseForm:
             x, objective = x0, initial_objective
             status = f"{status} (start kept)"
         return Solution(x, np.zeros(problem.n_x), lam_g, status, int(stats.get("iter_count", 0)), solver_time,
-                        objective, initial_objective, accepted, jit=problem.jit_used("fatrop"))
+                        objective, initial_objective, accepted, jit=jit)
 
     def start_plan(self, problem, x0, p, failed: Solution, objective: float) -> Solution:
         """The start ``x0`` (objective ``objective``) as the plan, after the solves of ``failed`` accepted nothing.

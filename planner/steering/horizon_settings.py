@@ -92,6 +92,7 @@ class HorizonSettings:
     split_teams: bool
     terminal_allocation: str
     criterion: str
+    solve_timeout: float | None
     arguments: dict
 
 
@@ -118,7 +119,7 @@ def _check_blocks(blocks, horizon: int) -> tuple:
 
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
                      terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start,
-                     proximal=None, split_teams=True, terminal_allocation="final", criterion="sum") -> HorizonSettings:
+                     proximal=None, split_teams=True, terminal_allocation="final", criterion="sum", solve_timeout=None) -> HorizonSettings:
     """Check the planner's options (raising on the first bad one) and fill in their defaults."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
@@ -138,6 +139,10 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
     if criterion == "steps" and scenario.information != "instantaneous":
         raise ValueError("criterion='steps' is the instantaneous criterion over the horizon: it needs information = 'instantaneous' "
                          f"(this scenario's is {scenario.information!r}; use criterion='sum')")
+    if solve_timeout is not None:
+        solve_timeout = as_float("solve_timeout", solve_timeout, positive=True)
+        if solver != "fatrop":
+            raise ValueError("solve_timeout applies to solver='fatrop' (IPOPT bounds its own time: ipopt_options max_wall_time)")
     if jit and solver != "fatrop":
         raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
     if constraint_set is None:
@@ -158,7 +163,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
                      circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue,
                      cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation,
-                     criterion=criterion)
+                     criterion=criterion, solve_timeout=solve_timeout)
     full = _check_blocks(blocks, int(horizon))
     circle_blocks = None
     if circle_horizon is not None:
@@ -172,7 +177,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
         terminal=terminal, cold_start=cold_start, proximal=weight, split_teams=bool(split_teams),
-        terminal_allocation=terminal_allocation, criterion=criterion, arguments=arguments,
+        terminal_allocation=terminal_allocation, criterion=criterion, solve_timeout=solve_timeout, arguments=arguments,
     )
 
 

@@ -603,8 +603,13 @@ def test_the_watchdog_solves_as_in_process_and_checks_its_limit():
     assert got.metadata["solve_timeout"] == 30.0 and ref.metadata["solve_timeout"] is None
     watchdogs = [p.watchdog for p in planner.team_planners()] if planner.planned_apart else [planner.watchdog]
     assert all(w.starts == 1 and w.timeouts == 0 for w in watchdogs)
+    import pickle
+
+    copy = pickle.loads(pickle.dumps(watchdogs[0]))  # the limit only: the copy starts its own child
+    assert copy.timeout == 30.0 and copy._process is None and copy.starts == 0
     for w in watchdogs:
         w.close()
+        assert w._process is None
     for bad, match in (({"solve_timeout": 0.0}, "solve_timeout must be > 0"), ({"solve_timeout": 1.0, "solver": "ipopt"}, "applies to solver='fatrop'")):
         with pytest.raises(ValueError, match=match):
             RecedingHorizonPlanner(scenario, horizon=4, **bad)

@@ -106,6 +106,13 @@ class SolveWatchdog:
     def __del__(self):
         self._kill()
 
+    def __getstate__(self) -> dict:
+        """Pickled (a Monte Carlo worker's planner): the limit only; the copy starts its own child."""
+        return {"timeout": self.timeout}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["timeout"])
+
     def _start(self) -> None:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
         self._process = subprocess.Popen([sys.executable, "-c", "from planner.steering.watchdog import _serve; _serve()"],

@@ -606,6 +606,15 @@ def test_the_watchdog_solves_as_in_process_and_checks_its_limit():
     import pickle
 
     copy = pickle.loads(pickle.dumps(watchdogs[0]))  # the limit only: the copy starts its own child
+    # After a solve that was given up, the rescue's relaxed fatrop retry from that start is skipped (IPOPT next).
+    from planner.steering.horizon_forms import NOTHING_TO_RELAX
+
+    team = planner.team_planners()[0] if planner.planned_apart else planner
+    team.watchdog.last_timed_out = True
+    team.watchdog.kernel = lambda *a, **k: pytest.fail("fatrop asked again from the start that hung")
+    skipped = team._form.solve(team._previous_problem, team._previous[1], None, None, None, relax=True)
+    assert skipped.status == NOTHING_TO_RELAX and not skipped.accepted
+    del team.watchdog.kernel
     assert copy.timeout == 30.0 and copy._process is None and copy.starts == 0
     for w in watchdogs:
         w.close()

@@ -322,6 +322,8 @@ class StagewiseForm:
         is nothing to relax: no solve, not accepted.
         """
         watchdog = self.planner.watchdog
+        if relax and watchdog is not None and watchdog.last_timed_out:  # that start just hung fatrop: IPOPT's rescue next
+            return Solution(x0, np.zeros(problem.n_x), np.zeros(problem.n_g), NOTHING_TO_RELAX, 0, 0.0, -np.inf, -np.inf, False)
         solver = problem.solver_kernel("fatrop", self.options) if watchdog is None else watchdog.kernel(problem, self.options)
         weights = row_weights(lam_g0, problem.equality)
         lbx, ubx = problem.bounds(self.planner.layout.max_turn)

@@ -5,8 +5,9 @@ option bounds it, and CasADi's interface offers no callback to stop it from outs
 ``RecedingHorizonPlanner(..., solve_timeout=T)`` every fatrop solve runs in a child process
 that holds the same NLPs (built there from the structure, JIT libraries from the disk cache);
 a solve that has not returned after ``T`` seconds is given up: the child is killed, the
-solve reports :data:`TIMEOUT_STATUS` (nothing accepted, so the planner goes on to its rescue
-or the myopic step) and the next solve starts a new child. Building an NLP in the child
+solve reports :data:`TIMEOUT_STATUS` (nothing accepted, so the planner goes on to its rescue,
+whose relaxed fatrop retry from the same start is skipped, and IPOPT or the myopic step) and
+the next solve starts a new child. Building an NLP in the child
 (once per structure and child) is not counted against the limit.
 
 The child is ``python -c`` on this interpreter (no ``multiprocessing``: a script without a
@@ -91,6 +92,7 @@ class SolveWatchdog:
     def __init__(self, timeout: float):
         self.timeout = float(timeout)
         self.timeouts = 0  # solves given up
+        self.last_timed_out = False  # the last solve was given up
         self.starts = 0  # child processes started
         self._process = None
         self._ready: dict = {}  # key -> whether the child's solver uses JIT
@@ -167,6 +169,7 @@ class SolveWatchdog:
         """``(outputs, stats)`` of one solve, or None where it took longer than the limit (the child is then killed)."""
         _write(self._process.stdin, ("solve", key, inputs))
         got = self._receive(self.timeout, "solve")
+        self.last_timed_out = got is None
         if got is None:
             self.timeouts += 1
             log.warning("fatrop solve given up after %.3g s (watchdog); restarting its process", self.timeout)

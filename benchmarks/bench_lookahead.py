@@ -29,7 +29,8 @@ counting 80 / no / 480 / 960 measurements instead of 240, ``joint`` one NLP for 
 rescues with ``mu_strategy = "adaptive"``, ``alloc-current`` a dynamic team's terminal measurements of the step's
 allocation (``terminal_allocation="current"``, the planner before 2026-12-20) instead of eq. (21)'s at the final node,
 ``alloc-nodes`` every node's measurements of eq. (21)'s allocation at the previous plan's nodes too (``"nodes"``),
-``steps`` the information term the mean of each planned step's own log det (``criterion="steps"``). Horizon runs take 2-50 ms a step
+``steps`` the information term the mean of each planned step's own log det (``criterion="steps"``),
+``cold-fatrop`` cold starts by fatrop under the watchdog (``cold_start="fatrop"``, ``solve_timeout=2``). Horizon runs take 2-50 ms a step
 on two shared cores (fatrop, H = 20, no JIT): all shipped scenarios, one seed, 2000 steps,
 about 10 minutes with two workers (dynamic12, 12 UAVs, is most of it).
 """
@@ -76,6 +77,7 @@ VARIANTS = {
     "alloc-current": {"terminal_allocation": "current"},
     "alloc-nodes": {"terminal_allocation": "nodes"},
     "steps": {"criterion": "steps"},
+    "cold-fatrop": {"cold_start": "fatrop", "solve_timeout": 2.0},
 }
 """Horizon planner settings compared (``RecedingHorizonPlanner`` keyword arguments); ``today`` is the default planner."""
 

@@ -30,7 +30,8 @@ rescues with ``mu_strategy = "adaptive"``, ``alloc-current`` a dynamic team's te
 allocation (``terminal_allocation="current"``, the planner before 2026-12-20) instead of eq. (21)'s at the final node,
 ``alloc-nodes`` every node's measurements of eq. (21)'s allocation at the previous plan's nodes too (``"nodes"``),
 ``steps`` the information term the mean of each planned step's own log det (``criterion="steps"``),
-``cold-fatrop`` cold starts by fatrop under the watchdog (``cold_start="fatrop"``, ``solve_timeout=2``). Horizon runs take 2-50 ms a step
+``cold-fatrop`` cold starts by fatrop under the watchdog (``cold_start="fatrop"``, ``solve_timeout=2``),
+``ipopt-2s`` IPOPT's cold starts and rescues limited to 2 s instead of 0.5 s. Horizon runs take 2-50 ms a step
 on two shared cores (fatrop, H = 20, no JIT): all shipped scenarios, one seed, 2000 steps,
 about 10 minutes with two workers (dynamic12, 12 UAVs, is most of it).
 """
@@ -78,6 +79,7 @@ VARIANTS = {
     "alloc-nodes": {"terminal_allocation": "nodes"},
     "steps": {"criterion": "steps"},
     "cold-fatrop": {"cold_start": "fatrop", "solve_timeout": 2.0},
+    "ipopt-2s": {"ipopt_options": {"max_wall_time": 2.0}},
 }
 """Horizon planner settings compared (``RecedingHorizonPlanner`` keyword arguments); ``today`` is the default planner."""
 

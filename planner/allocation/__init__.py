@@ -295,22 +295,15 @@ def out_of(out: dict, uavs) -> dict:
 def allocate_avoiding(uav_positions, emitter, noise: NoiseModel, out=None, *, fim_prior=None) -> tuple[str, ...]:
     """:func:`allocate`, avoiding the kinds that are out unless no permissible combination does.
 
-    ``out``: per UAV (a dict of team indices, or a sequence), the kinds it cannot report
-    (a set; None: every kind); absent or empty: none. A UAV with every sensor out is left
+    ``out``: UAV (its index in the team) -> the kinds it cannot report (a set; None: every
+    kind), as :func:`out_of` gives; a UAV absent: none. A UAV with every sensor out is left
     free (whatever it is given, it yields nothing). Where no permissible combination avoids
     them, the allocation without ``allowed`` (the UAVs whose kind is out yield nothing), as
     the closed loop allocates. Raises ``ValueError`` as :func:`allocate` does (a UAV on the
     estimate: nothing to choose by).
     """
-    K = np.shape(uav_positions)[0]
-    if out is None or len(out) == 0:
-        return allocate(uav_positions, emitter, noise, fim_prior=fim_prior)
-    get = out.get if isinstance(out, dict) else (lambda j, default=frozenset(): out[j])
-    missing = object()
-    allowed = []
-    for j in range(K):
-        kinds = get(j, missing)
-        allowed.append(None if kinds is missing or kinds is None or not kinds else frozenset(SENSOR_KINDS) - frozenset(kinds))
+    out = out or {}
+    allowed = [frozenset(SENSOR_KINDS) - frozenset(out[j]) if out.get(j) else None for j in range(np.shape(uav_positions)[0])]
     if all(a is None for a in allowed):
         return allocate(uav_positions, emitter, noise, fim_prior=fim_prior)
     try:

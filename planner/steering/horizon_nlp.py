@@ -35,7 +35,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from models.objective import range_force_sx, soft_factors_sx
+from models.objective import log_det_sx, range_force_sx, soft_factors_sx
 
 from .nlp_geometry import geometry_rows
 from .nlp_parameters import Rows, is_masked, mask_nodes, parameter_symbols
@@ -212,12 +212,8 @@ def _node_information(sym, Pk, rows, team_sensors, i: int, fim, blocks, k: int, 
         terminal, gathered = fim, (m + sym.tail) * fim
     if criterion != "steps":
         return gathered, 0
-    value = m * _log_det(fim / sym.scales[i]) + (0 if terminal is None else sym.tail * _log_det(terminal / sym.scales[i]))
+    value = m * log_det_sx(fim / sym.scales[i])[0] + (0 if terminal is None else sym.tail * log_det_sx(terminal / sym.scales[i])[0])
     return gathered, value / (sum(blocks) + sym.tail)
-
-
-def _log_det(F) -> ca.SX:
-    return ca.log(F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0])
 
 
 def _team_terms(Pk, rows, team_sensors, sym, node: int) -> list:

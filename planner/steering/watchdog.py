@@ -25,7 +25,6 @@ import select
 import struct
 import subprocess
 import sys
-import time
 
 import numpy as np
 
@@ -181,7 +180,8 @@ class SolveWatchdog:
 class RemoteKernel:
     """A solver kernel's interface (``kernel(x0, p, lbx, ubx, lbg, ubg)``, ``stats()``) over :class:`SolveWatchdog`.
 
-    ``timed_out``: the last call was given up; its outputs are then the start and NaN.
+    ``timed_out``: the last call was given up; its outputs are then the start and Nones (the
+    caller returns before reading them).
     """
 
     def __init__(self, watchdog: SolveWatchdog, problem, options: dict):
@@ -189,7 +189,6 @@ class RemoteKernel:
         self.args = {**problem.structure, "jit": problem.jit_requested}
         self.options = dict(options or {})
         self.key = (repr(sorted(self.args.items())), repr(sorted(self.options.items())))
-        self.n_x, self.n_g = problem.n_x, problem.n_g
         self.timed_out = False
         self.jit = False
         self._stats: dict = {}
@@ -197,13 +196,11 @@ class RemoteKernel:
     def __call__(self, x0, p, lbx, ubx, lbg, ubg) -> tuple:
         self.jit = self.watchdog.prepare(self.key, self.args, self.options)
         inputs = tuple(np.asarray(a, dtype=float).ravel() for a in (x0, p, lbx, ubx, lbg, ubg))
-        t0 = time.perf_counter()
         got = self.watchdog.solve(self.key, inputs)
         self.timed_out = got is None
         if self.timed_out:
-            self._stats = {"iter_count": 0, "t_wall_total": time.perf_counter() - t0}
-            nan_g = np.full(self.n_g, np.nan)
-            return inputs[0].copy(), np.array([[np.nan]]), nan_g, np.full(self.n_x, np.nan), nan_g.copy(), np.full(inputs[1].size, np.nan)
+            self._stats = {"iter_count": 0}
+            return (inputs[0].copy(),) + (None,) * 5
         out, self._stats = got
         return tuple(out)  # the shapes of the child's kernel's outputs
 

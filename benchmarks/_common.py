@@ -258,9 +258,11 @@ def lifted_problem(hp, team_sensors):
     The planner builds it at its first use; a benchmark builds it beforehand so that the first
     call times the solve, not the build.
     """
+    from planner.steering.horizon_constraints import all_constraints
+
     if hp._lifted is None:
         return None
-    return hp._lifted.problem(tuple(team_sensors), hp._constraints or hp._all_constraints())
+    return hp._lifted.problem(hp.structure_sensors(team_sensors), hp._constraints or all_constraints(hp))
 
 
 def call_parts(hp, team_sensors) -> list:

@@ -161,15 +161,16 @@ def _cache_files(path: Path) -> set[str]:
 
 def prebuild(hp, scn) -> dict:
     """Build every NLP (and solver, JIT library, rescue NLP) that ``hp`` can use, timed; the run then builds nothing."""
+    from planner.steering.horizon_constraints import all_constraints
     from planner.steering.jit import jit_cache_dir
 
-    ts = team_sensors(scn)
+    ts = hp.structure_sensors(team_sensors(scn))
     out = {"structures": []}
     cache = jit_cache_dir()
     configs = [("full", hp._full)] + ([("circle", hp._reduced)] if hp._reduced is not None else [])
     for label, config in configs:
         hp._use(config)
-        constraints = hp._all_constraints() if hp.constraint_set == "all" else None
+        constraints = all_constraints(hp) if hp.constraint_set == "all" else None
         entry = {"nodes": int(config[1]), "span": int(config[3]), "label": label}
         t0 = time.perf_counter()
         problem = hp.problem(ts, constraints)

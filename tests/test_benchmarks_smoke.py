@@ -58,3 +58,31 @@ def test_benchmarks_quick_sections_1_2_write_results(tmp_path):
     assert details["states"][0] == "start" and len(details["states"]) >= 2
     teams = [r["teams"] for r in doc["sections"]["2"]["details"]["results"]]
     assert teams[:3] == [1, 5, 20]
+
+
+def test_bench_horizon_short_run_builds_beforehand_and_writes_results(tmp_path):
+    # The horizon benchmark builds every NLP before it times a call (its prebuild reaches into
+    # the planner's constraint sets and lifted rescue NLP); a short run catches a rename there.
+    out = tmp_path / "horizon.json"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_horizon.py"), "--configs", "myopic", "fatrop",
+         "--steps", "12", "--rounds", "1", "--out", str(out)],
+        cwd=tmp_path, capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    doc = json.loads(out.read_text(encoding="utf-8"))
+    assert doc["format"] == "uavplan-bench-horizon"
+    fig1a = doc["scenarios"]["fig1a"]
+    labels = [s["label"] for s in fig1a["builds"]["fatrop"]["structures"]]
+    assert labels[0] == "full" and "team 1 full" in labels and "team 2 full" in labels
+    for structure in fig1a["builds"]["fatrop"]["structures"]:
+        assert structure["build_s"] > 0 and structure["rescue_build_s"] > 0  # IPOPT's rescue NLP built too
+        assert structure["jit_used"] is False
+    runs = {r["config"]: r for r in fig1a["runs"]}
+    assert sorted(runs) == ["fatrop", "myopic"]
+    horizon = runs["fatrop"]
+    assert horizon["steps"] == 12 and horizon["calls"] == 12 and horizon["warm_calls"] == 11
+    assert horizon["iterations_total"] > 0 and horizon["fallbacks"] == 0
+    assert sorted(horizon["phases"]) == ["approach", "circle", "mixed"]
+    # the run timed solves, not builds: every structure was built before the first call
+    assert all(s["problem_s"] < 0.05 for s in horizon["build"]["structures"])

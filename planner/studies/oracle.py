@@ -1,0 +1,221 @@
+"""The best open-loop flight with the emitter known: a reference no closed-loop planner is expected to beat.
+
+:func:`open_loop_optimum` flies one team of a scenario for ``steps`` steps so that the
+information gathered at the *true* emitter (what ``A_1sigma`` measures) has the largest
+``log det``, by one NLP over the whole flight solved by IPOPT from several starts. The
+flight obeys what the closed loop's does: the scenario's speed, its turn limit per step, the
+team's starting positions and headings (turn, then move, as
+:mod:`planner.steering.kinematics`), the hard circle around the emitter and
+``min_separation`` between the team's UAVs; the kinds are the team's (fixed teams only). It
+knows what no planner does, the emitter's position from the first step, and has no noise, no
+threats, no zones and no other teams. Its turn is constant over blocks of ``block`` steps
+and the constraints hold at the blocks' ends.
+
+It is a *local* optimum (IPOPT from a few fans of straight flights), not a bound: a planner
+could in principle do better, but one that does not know where the emitter is rarely will.
+:func:`earliest_time` finds by bisection the first step at which the optimum reaches an area,
+which is how ``benchmarks/oracle_lookahead.py`` asks how much sooner than the myopic step any
+planner can reach the quality levels of issue 12.
+
+The NLP keeps the information gathered as a state of every block (three entries per block),
+as the horizon's stage-wise form does, so its Hessian stays sparse over a flight of a
+thousand steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from models.fim import hybrid_fim, masked_fim_sx, sensor_masks
+
+__all__ = ["OpenLoopOptimum", "open_loop_optimum", "earliest_time", "flight_information"]
+
+# Information entries are kept in these units (what a step of a team gathers 40 km out is
+# about 1; on the hard circle several hundred).
+_SCALE = 1e-3
+_SPREADS_DEG = (10.0, 20.0, 40.0)
+
+
+@dataclass(frozen=True)
+class OpenLoopOptimum:
+    """The flight :func:`open_loop_optimum` found.
+
+    Attributes
+    ----------
+    positions : (steps + 1, K, 2) ndarray, m
+        Every UAV's position at every step, the start first.
+    headings : (steps + 1, K) ndarray, rad
+    turns : (steps, K) ndarray, rad
+        The turn of every step (within the scenario's turn limit).
+    information : (2, 2) ndarray
+        The information gathered at the true emitter over steps 0..steps
+        (:func:`flight_information`, recomputed from ``positions``, not the NLP's).
+    area_1sigma : float, m^2
+        ``pi / sqrt(det information)``.
+    status : str
+        IPOPT's status of the best start.
+    starts : list of (spread_deg, area_1sigma, status)
+        Every start tried.
+    """
+
+    team: int
+    steps: int
+    block: int
+    positions: np.ndarray
+    headings: np.ndarray
+    turns: np.ndarray
+    information: np.ndarray
+    area_1sigma: float
+    status: str
+    starts: list
+
+
+def flight_information(positions, sensors, emitter, noise) -> np.ndarray:
+    """The information (2, 2) a team's measurements at every row of ``positions`` (n, K, 2) give at ``emitter``."""
+    P = np.asarray(positions, dtype=float)
+    return sum((hybrid_fim(P[k], tuple(sensors), emitter, noise) for k in range(P.shape[0])), np.zeros((2, 2)))
+
+
+@lru_cache(maxsize=8)
+def _block_function(sensors: tuple, block: int) -> ca.Function:
+    """``(z, u, emitter, noise, step) -> (z_next, information entries)`` of one block: ``block`` turns of ``u`` each, then moves."""
+    K = len(sensors)
+    z, u = ca.SX.sym("z", 3 * K), ca.SX.sym("u", K)
+    s, noise, step = ca.SX.sym("s", 2), ca.SX.sym("noise", 5), ca.SX.sym("step")
+    masks = ca.DM(sensor_masks(sensors))
+    psi = [z[3 * j] for j in range(K)]
+    pos = [z[3 * j + 1 : 3 * j + 3] for j in range(K)]
+    gathered = ca.SX.zeros(2, 2)
+    for _ in range(block):
+        for j in range(K):
+            psi[j] = psi[j] + u[j]
+            pos[j] = pos[j] + step * ca.vertcat(ca.cos(psi[j]), ca.sin(psi[j]))
+        gathered += masked_fim_sx(ca.horzcat(*pos).T, s, noise, masks)
+    z_next = ca.vertcat(*[ca.vertcat(psi[j], pos[j]) for j in range(K)])
+    entries = _SCALE * ca.vertcat(gathered[0, 0], gathered[0, 1], gathered[1, 1])
+    return ca.Function("oracle_block", [z, u, s, noise, step], [z_next, entries])
+
+
+def _fly(P0, psi0, turns, step) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (n + 1, K, 2) and headings (n + 1, K) of per-step ``turns`` (n, K) from ``(P0, psi0)``."""
+    headings = psi0 + np.concatenate([np.zeros((1, P0.shape[0])), np.cumsum(turns, axis=0)])
+    moves = step * np.stack([np.cos(headings[1:]), np.sin(headings[1:])], axis=-1)
+    return P0 + np.concatenate([np.zeros((1,) + P0.shape), np.cumsum(moves, axis=0)]), headings
+
+
+def _team_inputs(scenario, team: int):
+    if not 0 <= team < len(scenario.teams):
+        raise ValueError(f"team must be 0..{len(scenario.teams) - 1}, got {team}")
+    t = scenario.teams[team]
+    if t.is_dynamic:
+        raise ValueError(f"team {team} allocates its sensors (sensors = 'dynamic'); the open-loop optimum is for fixed kinds")
+    P0 = np.asarray(t.uav_positions, dtype=float)
+    return t, P0, np.asarray(t.uav_headings, dtype=float), tuple(t.sensors)
+
+
+def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int = 10, spreads_deg=_SPREADS_DEG,
+                      max_iter: int = 3000) -> OpenLoopOptimum:
+    """The flight of ``steps`` steps of team ``team`` that gathers the most information at its true emitter (module docstring).
+
+    ``steps`` is rounded down to whole blocks. Each start flies the UAVs straight, fanned
+    out by ``spread_deg`` (from ``-spread`` to ``+spread`` across the team) from the line to
+    the emitter after the first block; the best solved start is returned.
+    """
+    if not isinstance(steps, (int, np.integer)) or steps < block or block < 1:
+        raise ValueError(f"steps must be a whole number >= block >= 1, got steps={steps!r}, block={block!r}")
+    t, P0, psi0, sensors = _team_inputs(scenario, team)
+    K, N, step = P0.shape[0], int(steps) // block, scenario.speed * scenario.dt
+    max_turn = math.radians(scenario.turn_rate_deg) * scenario.dt
+    s, noise = np.asarray(t.emitter, dtype=float), scenario.noise
+    f = _block_function(sensors, block)
+    opti = ca.Opti()
+    Z, M, U = opti.variable(3 * K, N + 1), opti.variable(3, N + 1), opti.variable(K, N)
+    start = _SCALE * hybrid_fim(P0, sensors, s, noise)  # the measurement at the start
+    opti.subject_to(Z[:, 0] == np.concatenate([[psi0[j], *P0[j]] for j in range(K)]))
+    opti.subject_to(M[:, 0] == np.array([start[0, 0], start[0, 1], start[1, 1]]))
+    for n in range(N):
+        z_next, entries = f(Z[:, n], U[:, n], s, noise.as_vector(), step)
+        opti.subject_to(Z[:, n + 1] == z_next)
+        opti.subject_to(M[:, n + 1] == M[:, n] + entries)
+        for j in range(K):
+            opti.subject_to(ca.sumsqr(Z[3 * j + 1 : 3 * j + 3, n + 1] - s) / t.hard_radius**2 >= 1)
+        if scenario.min_separation > 0:
+            for a in range(K):
+                for c in range(a + 1, K):
+                    gap = Z[3 * a + 1 : 3 * a + 3, n + 1] - Z[3 * c + 1 : 3 * c + 3, n + 1]
+                    opti.subject_to(ca.sumsqr(gap) / scenario.min_separation**2 >= 1)
+    opti.subject_to(opti.bounded(-max_turn, ca.vec(U), max_turn))
+    opti.minimize(-ca.log(M[0, N] * M[2, N] - M[1, N] ** 2))
+    opti.solver("ipopt", {"expand": True, "print_time": False}, {"print_level": 0, "max_iter": max_iter, "tol": 1e-8, "sb": "yes"})
+    tried, best = [], None
+    for spread in spreads_deg:
+        turns0 = _fan_turns(P0, psi0, s, spread, N, block, max_turn)
+        positions, headings = _fly(P0, psi0, np.repeat(turns0, block, axis=0), step)
+        Z0 = np.concatenate([headings[::block, :, None], positions[::block]], axis=2).reshape(N + 1, 3 * K).T
+        gathered = [np.array([start[0, 0], start[0, 1], start[1, 1]])]
+        for n in range(N):
+            gathered.append(gathered[-1] + np.asarray(f(Z0[:, n], turns0[n], s, noise.as_vector(), step)[1]).ravel())
+        opti.set_initial(Z, Z0)
+        opti.set_initial(U, turns0.T)
+        opti.set_initial(M, np.array(gathered).T)
+        try:
+            opti.solve()
+            turns, status = np.atleast_2d(opti.value(U)).reshape(K, N).T, opti.stats()["return_status"]
+        except RuntimeError:
+            turns, status = None, opti.stats()["return_status"]
+        if turns is None:
+            tried.append((float(spread), math.inf, status))
+            continue
+        positions, headings = _fly(P0, psi0, np.repeat(turns, block, axis=0), step)
+        info = flight_information(positions, sensors, s, noise)
+        area = _area(info)
+        tried.append((float(spread), area, status))
+        if best is None or area < best.area_1sigma:
+            best = OpenLoopOptimum(team, N * block, block, positions, headings, np.repeat(turns, block, axis=0), info, area, status, tried)
+    if best is None:
+        raise RuntimeError(f"no start of the open-loop NLP was solved: {tried}")
+    return best
+
+
+def _fan_turns(P0, psi0, s, spread_deg: float, N: int, block: int, max_turn: float) -> np.ndarray:
+    """(N, K) block turns: the first block turns each UAV towards its fanned course (as far as the limit allows), then straight."""
+    K = P0.shape[0]
+    to_s = math.atan2(*(s - P0.mean(axis=0))[::-1])
+    courses = to_s + np.radians(np.linspace(-spread_deg, spread_deg, K) if K > 1 else [0.0])
+    change = (courses - psi0 + np.pi) % (2 * np.pi) - np.pi
+    turns = np.zeros((N, K))
+    turns[0] = np.clip(change / block, -max_turn, max_turn)
+    return turns
+
+
+def _area(info) -> float:
+    det = float(np.linalg.det(info))
+    return math.pi / math.sqrt(det) if det > 0 else math.inf
+
+
+def earliest_time(scenario, team: int, area: float, *, low: int, high: int, block: int = 10, **options) -> tuple[int | None, dict]:
+    """The first step (to ``block``) at which the open-loop optimum reaches ``area``, by bisection in ``[low, high]``.
+
+    Returns ``(steps, {steps: area_1sigma})`` of every flight solved; ``steps`` is None where
+    even ``high`` steps do not reach ``area``.
+    """
+    seen = {}
+
+    def reaches(n):
+        seen[n] = open_loop_optimum(scenario, team, n, block=block, **options).area_1sigma
+        return seen[n] <= area
+
+    lo, hi = (low // block) * block, (high // block) * block
+    if not reaches(hi):
+        return None, seen
+    if reaches(lo):
+        return lo, seen
+    while hi - lo > block:
+        mid = ((lo + hi) // (2 * block)) * block
+        lo, hi = (lo, mid) if reaches(mid) else (mid, hi)
+    return hi, seen

@@ -1,0 +1,93 @@
+"""The open-loop optimum with the emitter known (planner.studies.oracle): a flight the closed loop could fly, its information, its optimality."""
+
+import math
+
+import numpy as np
+import pytest
+
+from planner import simulate
+from planner.studies.oracle import earliest_time, flight_information, open_loop_optimum
+
+from conftest import load
+
+
+@pytest.fixture(scope="module")
+def bunched():
+    return load("lookahead_bunched.toml")
+
+
+def sc_information(P, s, noise) -> np.ndarray:
+    """The SC information of one step, written out: bearing gradients, weights 1/(omega sigma)^2 r^gamma, the common offset removed."""
+    d = s - P
+    r = np.hypot(d[:, 0], d[:, 1])
+    g = np.stack([-d[:, 1], d[:, 0]], axis=1) / r[:, None] ** 2
+    w = 1.0 / ((noise.scan_rate * noise.sigma_sc) ** 2 * r**noise.gamma)
+    wg = (w[:, None] * g).sum(axis=0)
+    return (w[:, None, None] * g[:, :, None] * g[:, None, :]).sum(axis=0) - np.outer(wg, wg) / w.sum()
+
+
+@pytest.fixture(scope="module")
+def flight(bunched):
+    return open_loop_optimum(bunched, 0, 100, block=1, spreads_deg=(10.0, 40.0))
+
+
+def test_the_flight_obeys_the_closed_loops_limits(bunched, flight):
+    team = bunched.teams[0]
+    P, psi = flight.positions, flight.headings
+    assert P.shape == (101, 3, 2) and psi.shape == (101, 3) and flight.turns.shape == (100, 3)
+    np.testing.assert_allclose(P[0], team.uav_positions)
+    np.testing.assert_allclose(psi[0], team.uav_headings)
+    max_turn = math.radians(bunched.turn_rate_deg) * bunched.dt
+    assert np.all(np.abs(flight.turns) <= max_turn * (1 + 1e-9))
+    np.testing.assert_allclose(np.diff(psi, axis=0), flight.turns, atol=1e-12)
+    # turn, then move one step length along the new heading
+    moves = np.diff(P, axis=0)
+    np.testing.assert_allclose(np.hypot(moves[..., 0], moves[..., 1]), bunched.speed * bunched.dt, rtol=1e-9)
+    np.testing.assert_allclose(np.arctan2(moves[..., 1], moves[..., 0]), np.angle(np.exp(1j * psi[1:])), atol=1e-9)
+    assert np.all(np.linalg.norm(P - np.asarray(team.emitter), axis=2) >= team.hard_radius * (1 - 1e-6))
+    gaps = [np.linalg.norm(P[:, a] - P[:, b], axis=1) for a, b in ((0, 1), (0, 2), (1, 2))]
+    assert min(g.min() for g in gaps) >= bunched.min_separation * (1 - 1e-6)
+
+
+def test_the_information_is_that_of_the_flights_measurements(bunched, flight):
+    team = bunched.teams[0]
+    s = np.asarray(team.emitter, dtype=float)
+    expected = sum(sc_information(flight.positions[k], s, bunched.noise) for k in range(101))
+    np.testing.assert_allclose(flight.information, expected, rtol=1e-9)
+    np.testing.assert_allclose(flight_information(flight.positions, team.sensors, s, bunched.noise), expected, rtol=1e-9)
+    assert flight.area_1sigma == pytest.approx(math.pi / math.sqrt(np.linalg.det(expected)), rel=1e-12)
+    assert flight.status == "Solve_Succeeded"
+
+
+def test_no_worse_than_the_myopic_closed_loop_nor_the_straight_flights(bunched, flight):
+    # The myopic closed loop's flight obeys the same limits, so the optimum (every step's turn
+    # free: block=1) gathers at least as much at the true emitter over the same steps.
+    result = simulate(bunched, steps=100, mode="myopic", seed=0)
+    myopic_area = float(np.asarray(result.area_1sigma)[100, 0])
+    assert flight.area_1sigma < myopic_area
+    team = bunched.teams[0]
+    straight = team.uav_positions + np.arange(101)[:, None, None] * bunched.speed * bunched.dt * np.stack(
+        [np.cos(team.uav_headings), np.sin(team.uav_headings)], axis=1)
+    straight_area = math.pi / math.sqrt(np.linalg.det(flight_information(straight, team.sensors, team.emitter, bunched.noise)))
+    assert flight.area_1sigma < 0.9 * straight_area
+    # every start reached the same optimum here
+    areas = [a for _, a, _ in flight.starts]
+    assert max(areas) == pytest.approx(min(areas), rel=1e-4)
+
+
+def test_earliest_time_is_the_first_block_that_reaches_the_area(bunched):
+    level = 0.3
+    steps, seen = earliest_time(bunched, 0, level, low=200, high=360, block=20, spreads_deg=(20.0,))
+    assert steps is not None and seen[steps] <= level < seen[steps - 20]
+    assert all((a <= level) == (n >= steps) for n, a in seen.items())  # the area falls with the flight's length
+    never, flown = earliest_time(bunched, 0, 1e-9, low=100, high=200, block=20, spreads_deg=(20.0,))
+    assert never is None and list(flown) == [200]  # not even the longest flight reaches it: nothing shorter is tried
+
+
+def test_bad_requests_are_named(bunched):
+    with pytest.raises(ValueError, match="team must be 0..1"):
+        open_loop_optimum(bunched, 2, 100)
+    with pytest.raises(ValueError, match="steps must be a whole number"):
+        open_loop_optimum(bunched, 0, 5, block=10)
+    with pytest.raises(ValueError, match="allocates its sensors"):
+        open_loop_optimum(load("fig2_dynamic.toml"), 0, 100)

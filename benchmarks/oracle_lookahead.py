@@ -97,7 +97,6 @@ def draw(scenario, rows, path: Path, block: int, spreads) -> None:
 def main(argv=None) -> int:
     from planner import load_scenario
     from planner.studies.comparison import TARGET_AREAS
-    from planner.studies.oracle import earliest_time
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="lookahead_bunched")
@@ -120,6 +119,19 @@ def main(argv=None) -> int:
         return 0
     runs = json.loads((HERE / "results_lookahead.json").read_text()).get("runs", [])
     rows, t_start = [], time.perf_counter()
+    run_rows(args, scenario, runs, rows, t_start)
+    print(f"\nwrote {args.out}")
+    if args.figure is not None:
+        draw(scenario, rows, args.figure, args.block, tuple(args.spreads))
+        print(f"wrote {args.figure}")
+    return 0
+
+
+def run_rows(args, scenario, runs, rows, t_start) -> None:
+    import math
+
+    from planner.studies.oracle import earliest_time
+
     print("| team | A_1sigma (m^2) | myopic (s) | horizon (s) | open-loop optimum (s) | horizon's gain | optimum's gain |")
     print("|---|---|---|---|---|---|---|")
     for i in range(len(scenario.teams)):
@@ -133,18 +145,17 @@ def main(argv=None) -> int:
             gain = lambda t: None if t is None or tm is None else round(100.0 * (tm - t) / tm, 2)  # noqa: E731
             rows.append({"team": i + 1, "level_m2": level, "myopic_s": tm, "horizon_s": th, "optimum_s": t_opt,
                          "horizon_gain_pct": gain(th), "optimum_gain_pct": gain(t_opt),
-                         "flights": {str(k): v for k, v in sorted(seen.items())}, "elapsed_s": round(time.perf_counter() - t0, 1)})
+                         "flights": {str(k): (v if math.isfinite(v) else None) for k, v in sorted(seen.items())}, "elapsed_s": round(time.perf_counter() - t0, 1)})
             fmt = lambda g: "-" if g is None else f"{g:.1f} %"  # noqa: E731
             print(f"| {i + 1} | {level:g} | {tm} | {th} | {t_opt if t_opt is not None else f'> {high}'} | {fmt(gain(th))} | "
                   f"{fmt(gain(t_opt))} |", flush=True)
+            write(args, rows, t_start)  # after every row: a long run loses nothing
+
+
+def write(args, rows, t_start) -> None:
     atomic_write_json(args.out, {"format": "uavplan-oracle-lookahead", "format_version": 1, "scenario": args.scenario,
                                  "block": args.block, "spreads_deg": args.spreads, "machine": {**machine_info(), "command": " ".join(["python", *sys.argv])},
                                  "rows": rows, "elapsed_s": round(time.perf_counter() - t_start, 1)})
-    print(f"\nwrote {args.out}")
-    if args.figure is not None:
-        draw(scenario, rows, args.figure, args.block, tuple(args.spreads))
-        print(f"wrote {args.figure}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -91,3 +91,14 @@ def test_bad_requests_are_named(bunched):
         open_loop_optimum(bunched, 0, 5, block=10)
     with pytest.raises(ValueError, match="allocates its sensors"):
         open_loop_optimum(load("fig2_dynamic.toml"), 0, 100)
+
+
+def test_a_start_not_solved_in_time_counts_with_its_flight_where_it_keeps_the_limits(bunched, flight):
+    short = open_loop_optimum(bunched, 0, 100, block=1, spreads_deg=(10.0,), max_iter=3)
+    assert short.status == "Maximum_Iterations_Exceeded"
+    team = bunched.teams[0]
+    assert np.all(np.abs(short.turns) <= math.radians(bunched.turn_rate_deg) * bunched.dt * (1 + 1e-12))
+    assert np.all(np.linalg.norm(short.positions - np.asarray(team.emitter), axis=2) >= team.hard_radius * (1 - 1e-6))
+    expected = sum(sc_information(short.positions[k], np.asarray(team.emitter, dtype=float), bunched.noise) for k in range(101))
+    assert short.area_1sigma == pytest.approx(math.pi / math.sqrt(np.linalg.det(expected)), rel=1e-9)
+    assert short.area_1sigma > flight.area_1sigma  # three iterations: a flight, not the optimum

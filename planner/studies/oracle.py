@@ -124,7 +124,10 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
 
     ``steps`` is rounded down to whole blocks. Each start flies the UAVs straight, fanned
     out by ``spread_deg`` (from ``-spread`` to ``+spread`` across the team) from the line to
-    the emitter after the first block; the best solved start is returned.
+    the emitter after the first block; the best start is returned. A start IPOPT does not
+    solve within ``max_iter`` counts with its last iterate where that is a flight within the
+    limits (a flight the team could fly, so its area is one it can reach; ``status`` says so).
+    Raises RuntimeError where no start gives one.
     """
     if not isinstance(steps, (int, np.integer)) or steps < block or block < 1:
         raise ValueError(f"steps must be a whole number >= block >= 1, got steps={steps!r}, block={block!r}")
@@ -165,13 +168,14 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
         opti.set_initial(M, np.array(gathered).T)
         try:
             opti.solve()
-            turns, status = np.atleast_2d(opti.value(U)).reshape(K, N).T, opti.stats()["return_status"]
-        except RuntimeError:
-            turns, status = None, opti.stats()["return_status"]
-        if turns is None:
+            turns = np.atleast_2d(opti.value(U)).reshape(K, N).T
+        except RuntimeError:  # not converged: its last iterate still counts where it is a flight within the limits
+            turns = np.clip(np.atleast_2d(opti.debug.value(U)).reshape(K, N).T, -max_turn, max_turn)
+        status = opti.stats()["return_status"]
+        positions, headings = _fly(P0, psi0, np.repeat(turns, block, axis=0), step)
+        if not np.all(np.isfinite(positions)) or not _within_limits(positions[::block], s, t.hard_radius, scenario.min_separation):
             tried.append((float(spread), math.inf, status))
             continue
-        positions, headings = _fly(P0, psi0, np.repeat(turns, block, axis=0), step)
         info = flight_information(positions, sensors, s, noise)
         area = _area(info)
         tried.append((float(spread), area, status))
@@ -193,6 +197,15 @@ def _fan_turns(P0, psi0, s, spread_deg: float, N: int, block: int, max_turn: flo
     return turns
 
 
+def _within_limits(P, s, hard_radius: float, min_separation: float, rtol: float = 1e-6) -> bool:
+    """Whether the positions (n, K, 2) keep the hard circle and, pair by pair, ``min_separation`` (the NLP's rows)."""
+    if np.any(np.linalg.norm(P - s, axis=2) < hard_radius * (1 - rtol)):
+        return False
+    K = P.shape[1]
+    gaps = [np.linalg.norm(P[:, a] - P[:, c], axis=1) for a in range(K) for c in range(a + 1, K)]
+    return min_separation <= 0 or not gaps or min(g.min() for g in gaps) >= min_separation * (1 - rtol)
+
+
 def _area(info) -> float:
     det = float(np.linalg.det(info))
     return math.pi / math.sqrt(det) if det > 0 else math.inf
@@ -202,12 +215,17 @@ def earliest_time(scenario, team: int, area: float, *, low: int, high: int, bloc
     """The first step (to ``block``) at which the open-loop optimum reaches ``area``, by bisection in ``[low, high]``.
 
     Returns ``(steps, {steps: area_1sigma})`` of every flight solved; ``steps`` is None where
-    even ``high`` steps do not reach ``area``.
+    even ``high`` steps do not reach ``area``. A length with no flight within the limits
+    (RuntimeError of :func:`open_loop_optimum`) counts as not reaching it (``inf``), which can
+    only make the time returned later.
     """
     seen = {}
 
     def reaches(n):
-        seen[n] = open_loop_optimum(scenario, team, n, block=block, **options).area_1sigma
+        try:
+            seen[n] = open_loop_optimum(scenario, team, n, block=block, **options).area_1sigma
+        except RuntimeError:
+            seen[n] = math.inf
         return seen[n] <= area
 
     lo, hi = (low // block) * block, (high // block) * block

@@ -252,6 +252,14 @@ def scenario(name: str):
     return load_scenario(SCENARIOS / name)
 
 
+def lookahead_time(runs, scenario: str, mode: str, team: int, level: float, steps: int = 2000):
+    """Team ``team``'s time (s) to ``level`` in the seed-0 run of today's objective among ``results_lookahead.json``'s ``runs``; None where absent."""
+    for r in runs:
+        if (r["scenario"], r["seed"], r["mode"], r["steps"]) == (scenario, 0, mode, steps) and r["variant"] in ("", "today"):
+            return r["time_to_area_s"][f"{level:g}"][team]
+    return None
+
+
 def lifted_problem(hp, team_sensors):
     """``hp``'s lifted NLP (IPOPT's, for its cold starts and rescue), built now where it was not; None where the planner has none.
 

@@ -35,7 +35,7 @@ if str(HERE.parent) not in sys.path:  # run from a checkout without installing
 
 import numpy as np  # noqa: E402
 
-from _common import SCENARIOS  # noqa: E402
+from _common import SCENARIOS, lookahead_time  # noqa: E402
 
 BEARINGS = np.linspace(0.0, 2.0 * np.pi, 721)[:-1]
 DIRECTIONS = np.linspace(0.0, np.pi, 37)[:-1]
@@ -89,12 +89,6 @@ def main(argv=None) -> int:
         parser.error("the bound is written for teams of SC UAVs")
     runs = json.loads((HERE / "results_lookahead.json").read_text()).get("runs", [])
 
-    def measured(mode, i, level):
-        for r in runs:
-            if (r["scenario"], r["seed"], r["mode"], r["steps"]) == (args.scenario, 0, mode, args.steps) and r["variant"] in ("", "today"):
-                return r["time_to_area_s"][f"{level:g}"][i]
-        return None
-
     print("| team | A_1sigma (m^2) | no planner before (s) | myopic (s) | horizon (s) | largest possible gain | horizon's gain |")
     print("|---|---|---|---|---|---|---|")
     for i, team in enumerate(scenario.teams):
@@ -102,7 +96,7 @@ def main(argv=None) -> int:
         for level in TARGET_AREAS:
             hit = np.flatnonzero(bound >= (math.pi / level) ** 2)
             t_any = int(hit[0]) + 1 if hit.size else None
-            tm, th = measured("myopic", i, level), measured("horizon", i, level)
+            tm, th = (lookahead_time(runs, args.scenario, mode, i, level, args.steps) for mode in ("myopic", "horizon"))
             gain = lambda t: "-" if t is None or tm is None or t_any is None else f"{100 * (tm - t) / tm:.1f} %"  # noqa: E731
             print(f"| {i + 1} | {level:g} | {t_any} | {tm} | {th} | {gain(t_any)} | {gain(th)} |")
     return 0

@@ -27,14 +27,7 @@ if str(HERE) not in sys.path:
 if str(HERE.parent) not in sys.path:  # run from a checkout without installing
     sys.path.insert(1, str(HERE.parent))
 
-from _common import SCENARIOS, atomic_write_json, machine_info  # noqa: E402
-
-
-def measured(runs, scenario: str, mode: str, team: int, level: float, steps: int = 2000):
-    for r in runs:
-        if (r["scenario"], r["seed"], r["mode"], r["steps"]) == (scenario, 0, mode, steps) and r["variant"] in ("", "today"):
-            return r["time_to_area_s"][f"{level:g}"][team]
-    return None
+from _common import SCENARIOS, atomic_write_json, lookahead_time, machine_info  # noqa: E402
 
 
 def draw(scenario, rows, path: Path, block: int, spreads) -> None:
@@ -46,6 +39,7 @@ def draw(scenario, rows, path: Path, block: int, spreads) -> None:
     import numpy as np
 
     from planner import simulate
+    from planner.closed_loop.recorder import info_stats
     from planner.studies.oracle import flight_information, open_loop_optimum
 
     firsts = {r["team"]: r for r in rows[::-1] if r["optimum_s"] is not None}
@@ -54,7 +48,6 @@ def draw(scenario, rows, path: Path, block: int, spreads) -> None:
         return
     runs = {mode: simulate(scenario, steps=steps, mode=mode, seed=0) for mode in ("myopic", "horizon")}
     fig, axes = plt.subplots(2, len(scenario.teams), figsize=(6.5 * len(scenario.teams), 11), squeeze=False)
-    lay_rows = np.cumsum([0] + [len(t.uav_positions) for t in scenario.teams])
     for i, team in enumerate(scenario.teams):
         row = firsts.get(i + 1)
         if row is None:
@@ -62,7 +55,7 @@ def draw(scenario, rows, path: Path, block: int, spreads) -> None:
         n = row["optimum_s"]
         best = open_loop_optimum(scenario, i, n, block=block, spreads_deg=spreads)
         ax, ax_a = axes[0, i], axes[1, i]
-        uavs = slice(lay_rows[i], lay_rows[i + 1])
+        uavs = scenario.team_slices[i]
         for mode, style in (("myopic", "C0"), ("horizon", "C3")):
             P = np.asarray(runs[mode].positions)[: n + 1, uavs] / 1e3
             for j in range(P.shape[1]):
@@ -71,8 +64,7 @@ def draw(scenario, rows, path: Path, block: int, spreads) -> None:
         for j in range(best.positions.shape[1]):
             ax.plot(best.positions[:, j, 0] / 1e3, best.positions[:, j, 1] / 1e3, "k", lw=1.2, label="open-loop optimum" if j == 0 else None)
         gathered = np.cumsum([flight_information(best.positions[k : k + 1], team.sensors, team.emitter, scenario.noise) for k in range(n + 1)], axis=0)
-        det = gathered[:, 0, 0] * gathered[:, 1, 1] - gathered[:, 0, 1] ** 2
-        ax_a.semilogy(np.arange(n + 1), np.where(det > 0, np.pi / np.sqrt(np.maximum(det, 1e-300)), np.nan), "k", label="open-loop optimum")
+        ax_a.semilogy(np.arange(n + 1), [info_stats(F)[0] for F in gathered], "k", label="open-loop optimum")
         circle = np.linspace(0, 2 * np.pi, 200)
         ex, ey = np.asarray(team.emitter) / 1e3
         ax.plot(ex + team.hard_radius / 1e3 * np.cos(circle), ey + team.hard_radius / 1e3 * np.sin(circle), "g--", lw=0.8, label="hard circle")
@@ -136,7 +128,7 @@ def run_rows(args, scenario, runs, rows, t_start) -> None:
     print("|---|---|---|---|---|---|---|")
     for i in range(len(scenario.teams)):
         for level in args.levels:
-            tm, th = measured(runs, args.scenario, "myopic", i, level), measured(runs, args.scenario, "horizon", i, level)
+            tm, th = (lookahead_time(runs, args.scenario, mode, i, level) for mode in ("myopic", "horizon"))
             high = {"myopic": tm, "horizon": th}[args.high_from]
             high = int(high) if high is not None else 2000
             t0 = time.perf_counter()

@@ -33,6 +33,8 @@ import numpy as np
 
 from models.fim import hybrid_fim, masked_fim_sx, sensor_masks
 
+from ..closed_loop.recorder import info_stats
+
 __all__ = ["OpenLoopOptimum", "open_loop_optimum", "earliest_time", "flight_information"]
 
 # Information entries are kept in these units (what a step of a team gathers 40 km out is
@@ -56,7 +58,7 @@ class OpenLoopOptimum:
         The information gathered at the true emitter over steps 0..steps
         (:func:`flight_information`, recomputed from ``positions``, not the NLP's).
     area_1sigma : float, m^2
-        ``pi / sqrt(det information)``.
+        ``pi / sqrt(det information)``, as the closed loop records it (``inf`` where singular).
     status : str
         IPOPT's status of the best start.
     starts : list of (spread_deg, area_1sigma, status)
@@ -132,9 +134,9 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
     if not isinstance(steps, (int, np.integer)) or steps < block or block < 1:
         raise ValueError(f"steps must be a whole number >= block >= 1, got steps={steps!r}, block={block!r}")
     t, P0, psi0, sensors = _team_inputs(scenario, team)
-    K, N, step = P0.shape[0], int(steps) // block, scenario.speed * scenario.dt
-    max_turn = math.radians(scenario.turn_rate_deg) * scenario.dt
+    K, N, step, max_turn = P0.shape[0], int(steps) // block, scenario.step_length, scenario.max_turn
     s, noise = np.asarray(t.emitter, dtype=float), scenario.noise
+    noise_vector = noise.as_vector()
     f = _block_function(sensors, block)
     opti = ca.Opti()
     Z, M, U = opti.variable(3 * K, N + 1), opti.variable(3, N + 1), opti.variable(K, N)
@@ -142,7 +144,7 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
     opti.subject_to(Z[:, 0] == np.concatenate([[psi0[j], *P0[j]] for j in range(K)]))
     opti.subject_to(M[:, 0] == np.array([start[0, 0], start[0, 1], start[1, 1]]))
     for n in range(N):
-        z_next, entries = f(Z[:, n], U[:, n], s, noise.as_vector(), step)
+        z_next, entries = f(Z[:, n], U[:, n], s, noise_vector, step)
         opti.subject_to(Z[:, n + 1] == z_next)
         opti.subject_to(M[:, n + 1] == M[:, n] + entries)
         for j in range(K):
@@ -162,7 +164,7 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
         Z0 = np.concatenate([headings[::block, :, None], positions[::block]], axis=2).reshape(N + 1, 3 * K).T
         gathered = [np.array([start[0, 0], start[0, 1], start[1, 1]])]
         for n in range(N):
-            gathered.append(gathered[-1] + np.asarray(f(Z0[:, n], turns0[n], s, noise.as_vector(), step)[1]).ravel())
+            gathered.append(gathered[-1] + np.asarray(f(Z0[:, n], turns0[n], s, noise_vector, step)[1]).ravel())
         opti.set_initial(Z, Z0)
         opti.set_initial(U, turns0.T)
         opti.set_initial(M, np.array(gathered).T)
@@ -171,16 +173,16 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
             turns = np.atleast_2d(opti.value(U)).reshape(K, N).T
         except RuntimeError:  # not converged: its last iterate still counts where it is a flight within the limits
             turns = np.clip(np.atleast_2d(opti.debug.value(U)).reshape(K, N).T, -max_turn, max_turn)
-        status = opti.stats()["return_status"]
-        positions, headings = _fly(P0, psi0, np.repeat(turns, block, axis=0), step)
+        status, per_step = opti.stats()["return_status"], np.repeat(turns, block, axis=0)
+        positions, headings = _fly(P0, psi0, per_step, step)
         if not np.all(np.isfinite(positions)) or not _within_limits(positions[::block], s, t.hard_radius, scenario.min_separation):
             tried.append((float(spread), math.inf, status))
             continue
         info = flight_information(positions, sensors, s, noise)
-        area = _area(info)
+        area = info_stats(info)[0]
         tried.append((float(spread), area, status))
         if best is None or area < best.area_1sigma:
-            best = OpenLoopOptimum(team, N * block, block, positions, headings, np.repeat(turns, block, axis=0), info, area, status, tried)
+            best = OpenLoopOptimum(team, N * block, block, positions, headings, per_step, info, area, status, tried)
     if best is None:
         raise RuntimeError(f"no start of the open-loop NLP was solved: {tried}")
     return best
@@ -204,11 +206,6 @@ def _within_limits(P, s, hard_radius: float, min_separation: float, rtol: float 
     K = P.shape[1]
     gaps = [np.linalg.norm(P[:, a] - P[:, c], axis=1) for a in range(K) for c in range(a + 1, K)]
     return min_separation <= 0 or not gaps or min(g.min() for g in gaps) >= min_separation * (1 - rtol)
-
-
-def _area(info) -> float:
-    det = float(np.linalg.det(info))
-    return math.pi / math.sqrt(det) if det > 0 else math.inf
 
 
 def earliest_time(scenario, team: int, area: float, *, low: int, high: int, block: int = 10, **options) -> tuple[int | None, dict]:

@@ -52,6 +52,20 @@ def test_dynamic_allocation_is_eq_21_at_the_measurement_positions(fig2, short_fi
             assert tuple(r.sensors[k, sl]) == allocate(r.positions[k, sl], guess, fig2.noise)
 
 
+def test_horizon_mode_allocates_as_the_myopic_mode_does_on_the_instantaneous_information(fig2):
+    """eq. (21) without the gathered information in instantaneous mode, in both modes (the planner still gets it)."""
+    r = simulate(fig2, steps=40, mode="horizon", seed=4)
+    assert r.metadata["information"] == "instantaneous"
+    differs = 0
+    for k in range(1, 41):
+        for i, sl in enumerate(fig2.team_slices):
+            P, s = r.positions[k, sl], r.estimates[k - 1, i]
+            assert tuple(r.sensors[k, sl]) == allocate(P, s, fig2.noise)
+            gathered = sum(hybrid_fim(r.positions[j, sl], tuple(r.sensors[j, sl]), s, fig2.noise) for j in range(k))
+            differs += allocate(P, s, fig2.noise, fim_prior=gathered) != allocate(P, s, fig2.noise)
+    assert differs > 0  # the prior would have chosen otherwise somewhere: the check can fail
+
+
 def test_same_seed_same_run_other_seed_other_noise(fig1a):
     a = simulate(fig1a, steps=25, seed=11)
     b = simulate(fig1a, steps=25, seed=11)

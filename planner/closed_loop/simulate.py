@@ -101,9 +101,15 @@ def simulate(
     else:
         _check_planner(planner, layout)
     noise, noise_vec = scenario.noise, layout.noise_vector
-    # The horizon objective counts the information gathered so far: so do its planner's
-    # priors and its allocation (eq. 21 on the cumulative information).
+    # The horizon objective counts the information gathered so far, so its planner gets the
+    # priors in both information modes. The step's allocation (eq. 21) takes them in
+    # cumulative mode only, in both planning modes: the same rule as the horizon's planned
+    # allocations (planner.steering.horizon_forms.planned_masks). With the prior in
+    # instantaneous mode too (the horizon mode before 2026-12-23), dynamic12's horizon run
+    # reached 1e-3 m^2 after 487 s instead of 483, and a myopic run given it after 501 s
+    # instead of 485 (seed 0).
     use_prior = scenario.information == "cumulative" or mode == "horizon"
+    allocation_prior = scenario.information == "cumulative"
     schedule = EventSchedule(scenario.events, layout.n_uavs, np.random.default_rng(event_seed) if scenario.events else None)
     teams = [TeamState.start(team, sl, noise, loss, loss_scale) for team, sl in zip(scenario.teams, layout.slices)]
     loop = LoopState(
@@ -124,7 +130,7 @@ def simulate(
             observation = None
             if team.can_localize:
                 t_alloc = time.perf_counter()
-                team.allocated = allocate_sensors(team, faults.reported, faults.dropped, noise, use_prior)
+                team.allocated = allocate_sensors(team, faults.reported, faults.dropped, noise, allocation_prior)
                 recorder.allocation_time[k] += time.perf_counter() - t_alloc if team.dynamic else 0.0
                 observation = measure(team, team.allocated, loop.positions, faults, rng, noise_vec, k)
                 estimate(team, observation)

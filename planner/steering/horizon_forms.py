@@ -151,7 +151,7 @@ def planned_masks(planner, team_sensors, S, priors, previous: bool = True):
     if planner.terminal_allocation == "nodes":
         source[:H] = [int(np.argmin(np.abs(ends_prev - t))) for t in ends_now]
     # The gathered information as the allocation's prior in cumulative mode only: with it in
-    # instantaneous mode too (as the closed loop's step allocation has it in horizon mode),
+    # instantaneous mode too (as the closed loop's step allocation had it in horizon mode before 2026-12-23),
     # dynamic12 reached 1e-3 m^2 after 497 s instead of 487 (600 steps, seed 0) and fig2's
     # team 2 after 784 s instead of 769 (2000 steps).
     prior = scenario.information == "cumulative"

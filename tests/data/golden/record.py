@@ -12,8 +12,9 @@ for the proximal term of fatrop's warm solves and its constraint tolerance 1e-4;
 each team planned by its own NLP while the teams are far apart, ``split_teams``; and
 ``fig2_dynamic_horizon`` alone for a dynamic team's terminal measurements of eq. (21)'s
 allocation at the final node, ``terminal_allocation="final"``, which leaves fixed teams as
-they were):
-``python tests/data/golden/record.py --horizon`` re-records them alone.
+they were; and ``fig2_dynamic_horizon`` alone again when the step's allocation stopped
+taking the gathered information in instantaneous mode, as the myopic mode's never did):
+``python tests/data/golden/record.py --horizon`` re-records them alone, ``--only NAME`` one run.
 """
 
 from __future__ import annotations
@@ -135,9 +136,12 @@ def load(path: Path):
     return scenario, kwargs, arrays, meta
 
 
-def main(horizon_only: bool = False) -> None:
+def main(horizon_only: bool = False, only: str | None = None) -> None:
+    names = [name for name, _, _ in runs()]
+    if only is not None and only not in names:
+        raise SystemExit(f"--only {only}: no such run; the runs are {', '.join(names)}")
     for name, scenario, kwargs in runs():
-        if horizon_only and kwargs["mode"] != "horizon":
+        if (horizon_only and kwargs["mode"] != "horizon") or (only is not None and name != only):
             continue
         result = run(scenario, kwargs)
         arrays = arrays_of(result)
@@ -149,7 +153,7 @@ def main(horizon_only: bool = False) -> None:
             **arrays,
         )
         print(f"{name}: {result.steps} steps, {result.metadata['wall_time']:.1f} s, fallbacks {int(result.fallback.sum())}")
-    if horizon_only:
+    if horizon_only or only is not None:
         return
     scenario = load_scenario(SCENARIOS / "fig1e_mixed.toml")
     summary = montecarlo(scenario, runs=4, mode="myopic", steps=200, seed=21, workers=1, keep_runs=False, figure=False)
@@ -161,4 +165,5 @@ def main(horizon_only: bool = False) -> None:
 
 
 if __name__ == "__main__":
-    main(horizon_only="--horizon" in sys.argv[1:])
+    args = sys.argv[1:]
+    main(horizon_only="--horizon" in args, only=args[args.index("--only") + 1] if "--only" in args[:-1] else None)

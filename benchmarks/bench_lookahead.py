@@ -23,7 +23,8 @@ Usage::
         [--variants today time_left prox0 cvt1e-6] [--workers 2] [--save out/lookahead] [--table-only]
 
 Variants (:data:`VARIANTS`): ``today`` the default planner, ``time_left`` its terminal
-weighted by the time left, ``prox0`` without the proximal term of the warm solves,
+weighted by the time left (``time_left-wd`` the same with every fatrop solve under a 2 s
+watchdog, ``solve_timeout=2``: one of its warm solves on ``lookahead_bunched`` never returns), ``prox0`` without the proximal term of the warm solves,
 ``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``, ``terminal80`` / ``terminal0`` / ``terminal480`` / ``terminal960`` the final node
 counting 80 / no / 480 / 960 measurements instead of 240, ``joint`` one NLP for every team (``split_teams=False``), ``ipopt-adaptive`` IPOPT's cold starts and
 rescues with ``mu_strategy = "adaptive"``, ``alloc-current`` a dynamic team's terminal measurements of the step's
@@ -67,6 +68,7 @@ BUNCHED_GAIN = 0.10
 VARIANTS = {
     "today": {},
     "time_left": {"terminal": "time_left"},
+    "time_left-wd": {"terminal": "time_left", "solve_timeout": 2.0},
     "prox0": {"proximal": 0.0},
     "cvt1e-6": {"solver_options": {"constr_viol_tol": 1e-6}},
     "terminal80": {"terminal_steps": 80},

@@ -91,6 +91,50 @@ def test_bad_requests_are_named(bunched):
         open_loop_optimum(bunched, 0, 5, block=10)
     with pytest.raises(ValueError, match="allocates its sensors"):
         open_loop_optimum(load("fig2_dynamic.toml"), 0, 100)
+    with pytest.raises(ValueError, match=r"initial_turns must be finite block turns of shape \(10, 3\)"):
+        open_loop_optimum(bunched, 0, 100, initial_turns=np.zeros((100, 3)))
+    with pytest.raises(ValueError, match="no start"):
+        open_loop_optimum(bunched, 0, 100, spreads_deg=())
+
+
+def test_a_given_start_is_tried_first_and_from_the_optimum_stays_there(bunched, flight):
+    again = open_loop_optimum(bunched, 0, 100, block=1, spreads_deg=(), initial_turns=flight.turns)
+    assert again.status == "Solve_Succeeded" and len(again.starts) == 1 and math.isnan(again.starts[0][0])
+    # From the optimum it stays there: no worse, and better by no more than the tolerance polishes (0.02 % here).
+    assert flight.area_1sigma * (1 - 1e-3) <= again.area_1sigma <= flight.area_1sigma * (1 + 1e-9)
+    poor = open_loop_optimum(bunched, 0, 100, block=1, spreads_deg=(), initial_turns=flight.turns, max_iter=1)
+    assert poor.status == "Maximum_Iterations_Exceeded"
+    assert poor.area_1sigma == pytest.approx(flight.area_1sigma, rel=1e-2)  # one iteration from the optimum: still near it
+    fans = open_loop_optimum(bunched, 0, 100, block=1, spreads_deg=(10.0,), max_iter=1)
+    assert fans.area_1sigma > poor.area_1sigma * 1.05  # one iteration from a fan is far from it: the start is what was used
+
+
+def test_earliest_time_solves_a_failed_length_again_from_its_nearest_solved_neighbour(bunched, monkeypatch):
+    """A length whose fans fail is tried from the neighbour's block turns, cut or continued; the better flight counts."""
+    import planner.studies.oracle as oracle
+
+    calls = []
+
+    class Flight:
+        def __init__(self, n, status, area, turns):
+            self.status, self.area_1sigma, self.turns = status, area, turns
+
+    def fake(scenario, team, n, *, block, initial_turns=None, **options):
+        calls.append((n, None if initial_turns is None else np.array(initial_turns)))
+        blocks = n // block
+        if n == 60 and initial_turns is None:
+            raise RuntimeError("no start gave a flight within the limits")
+        area = 1.0 / n  # longer flights reach smaller areas
+        turns = np.repeat(np.arange(blocks, dtype=float)[:, None], 3, axis=1).repeat(block, axis=0)  # block b turns by b
+        return Flight(n, "Solve_Succeeded", area, turns)
+
+    monkeypatch.setattr(oracle, "open_loop_optimum", fake)
+    steps, seen = oracle.earliest_time(bunched, 0, 1.0 / 60, low=40, high=80, block=10)
+    assert steps == 60 and seen == {80: 1 / 80, 40: 1 / 40, 60: 1 / 60, 50: 1 / 50}
+    retry = [turns for n, turns in calls if n == 60 and turns is not None]
+    assert len(retry) == 1  # once, from the nearest solved length (40 and 80 are equally near: the first found, 80)
+    np.testing.assert_array_equal(retry[0], np.repeat(np.arange(6, dtype=float)[:, None], 3, axis=1))  # 80's first 6 block turns
+    np.testing.assert_array_equal(oracle._stretched(np.array([[1.0], [2.0]]), 4), [[1.0], [2.0], [2.0], [2.0]])
 
 
 def test_a_start_not_solved_in_time_counts_with_its_flight_where_it_keeps_the_limits(bunched, flight):

@@ -121,12 +121,14 @@ def _team_inputs(scenario, team: int):
 
 
 def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int = 10, spreads_deg=_SPREADS_DEG,
-                      max_iter: int = 3000) -> OpenLoopOptimum:
+                      max_iter: int = 3000, initial_turns=None) -> OpenLoopOptimum:
     """The flight of ``steps`` steps of team ``team`` that gathers the most information at its true emitter (module docstring).
 
     ``steps`` is rounded down to whole blocks. Each start flies the UAVs straight, fanned
     out by ``spread_deg`` (from ``-spread`` to ``+spread`` across the team) from the line to
-    the emitter after the first block; the best start is returned. A start IPOPT does not
+    the emitter after the first block; ``initial_turns`` (``(steps // block, K)`` block turns,
+    rad, clipped into the turn limit) is one more start, tried first (its spread is reported
+    as NaN); the best start is returned. A start IPOPT does not
     solve within ``max_iter`` counts with its last iterate where that is a flight within the
     limits (a flight the team could fly, so its area is one it can reach; ``status`` says so).
     Raises RuntimeError where no start gives one.
@@ -135,6 +137,14 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
         raise ValueError(f"steps must be a whole number >= block >= 1, got steps={steps!r}, block={block!r}")
     t, P0, psi0, sensors = _team_inputs(scenario, team)
     K, N, step, max_turn = P0.shape[0], int(steps) // block, scenario.step_length, scenario.max_turn
+    starts = [(float(spread), _fan_turns(P0, psi0, np.asarray(t.emitter, dtype=float), spread, N, block, max_turn)) for spread in spreads_deg]
+    if initial_turns is not None:
+        given = np.asarray(initial_turns, dtype=float)
+        if given.shape != (N, K) or not np.all(np.isfinite(given)):
+            raise ValueError(f"initial_turns must be finite block turns of shape ({N}, {K}) (steps // block, UAVs), got shape {given.shape}")
+        starts.insert(0, (math.nan, np.clip(given, -max_turn, max_turn)))
+    if not starts:
+        raise ValueError("no start: give spreads_deg or initial_turns")
     s, noise = np.asarray(t.emitter, dtype=float), scenario.noise
     noise_vector = noise.as_vector()
     f = _block_function(sensors, block)
@@ -158,8 +168,7 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
     opti.minimize(-ca.log(M[0, N] * M[2, N] - M[1, N] ** 2))
     opti.solver("ipopt", {"expand": True, "print_time": False}, {"print_level": 0, "max_iter": max_iter, "tol": 1e-8, "sb": "yes"})
     tried, best = [], None
-    for spread in spreads_deg:
-        turns0 = _fan_turns(P0, psi0, s, spread, N, block, max_turn)
+    for spread, turns0 in starts:
         positions, headings = _fly(P0, psi0, np.repeat(turns0, block, axis=0), step)
         Z0 = np.concatenate([headings[::block, :, None], positions[::block]], axis=2).reshape(N + 1, 3 * K).T
         gathered = [np.array([start[0, 0], start[0, 1], start[1, 1]])]
@@ -176,11 +185,11 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
         status, per_step = opti.stats()["return_status"], np.repeat(turns, block, axis=0)
         positions, headings = _fly(P0, psi0, per_step, step)
         if not np.all(np.isfinite(positions)) or not _within_limits(positions[::block], s, t.hard_radius, scenario.min_separation):
-            tried.append((float(spread), math.inf, status))
+            tried.append((spread, math.inf, status))
             continue
         info = flight_information(positions, sensors, s, noise)
         area = info_stats(info)[0]
-        tried.append((float(spread), area, status))
+        tried.append((spread, area, status))
         if best is None or area < best.area_1sigma:
             best = OpenLoopOptimum(team, N * block, block, positions, headings, per_step, info, area, status, tried)
     if best is None:
@@ -212,17 +221,30 @@ def earliest_time(scenario, team: int, area: float, *, low: int, high: int, bloc
     """The first step (to ``block``) at which the open-loop optimum reaches ``area``, by bisection in ``[low, high]``.
 
     Returns ``(steps, {steps: area_1sigma})`` of every flight solved; ``steps`` is None where
-    even ``high`` steps do not reach ``area``. A length with no flight within the limits
-    (RuntimeError of :func:`open_loop_optimum`) counts as not reaching it (``inf``), which can
-    only make the time returned later.
+    even ``high`` steps do not reach ``area``. A length whose starts IPOPT does not solve
+    (none converged, or no flight within the limits) is solved once more from the flight of
+    the nearest length already solved (its block turns cut, or the last block's repeated),
+    and the better flight counts. A length with no flight within the limits even then counts
+    as not reaching ``area`` (``inf``), which can only make the time returned later.
     """
-    seen = {}
+    seen, flights = {}, {}
+
+    def solve(n, initial_turns=None):
+        try:
+            return open_loop_optimum(scenario, team, n, block=block, initial_turns=initial_turns, **options)
+        except RuntimeError:
+            return None
 
     def reaches(n):
-        try:
-            seen[n] = open_loop_optimum(scenario, team, n, block=block, **options).area_1sigma
-        except RuntimeError:
-            seen[n] = math.inf
+        flight = solve(n)
+        if (flight is None or not flight.status.startswith("Solve_Succeeded")) and flights:
+            nearest = flights[min(flights, key=lambda m: abs(m - n))]
+            again = solve(n, _stretched(nearest.turns[::block], n // block))
+            if again is not None and (flight is None or again.area_1sigma < flight.area_1sigma):
+                flight = again
+        seen[n] = math.inf if flight is None else flight.area_1sigma
+        if flight is not None:
+            flights[n] = flight
         return seen[n] <= area
 
     lo, hi = (low // block) * block, (high // block) * block
@@ -234,3 +256,10 @@ def earliest_time(scenario, team: int, area: float, *, low: int, high: int, bloc
         mid = ((lo + hi) // (2 * block)) * block
         lo, hi = (lo, mid) if reaches(mid) else (mid, hi)
     return hi, seen
+
+
+def _stretched(turns, blocks: int) -> np.ndarray:
+    """Block turns ``(n, K)`` cut to ``blocks``, or continued by repeating the last block's turns."""
+    if blocks <= turns.shape[0]:
+        return turns[:blocks]
+    return np.concatenate([turns, np.repeat(turns[-1:], blocks - turns.shape[0], axis=0)])

@@ -137,7 +137,8 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
         raise ValueError(f"steps must be a whole number >= block >= 1, got steps={steps!r}, block={block!r}")
     t, P0, psi0, sensors = _team_inputs(scenario, team)
     K, N, step, max_turn = P0.shape[0], int(steps) // block, scenario.step_length, scenario.max_turn
-    starts = [(float(spread), _fan_turns(P0, psi0, np.asarray(t.emitter, dtype=float), spread, N, block, max_turn)) for spread in spreads_deg]
+    s, noise = np.asarray(t.emitter, dtype=float), scenario.noise
+    starts = [(float(spread), _fan_turns(P0, psi0, s, spread, N, block, max_turn)) for spread in spreads_deg]
     if initial_turns is not None:
         given = np.asarray(initial_turns, dtype=float)
         if given.shape != (N, K) or not np.all(np.isfinite(given)):
@@ -145,7 +146,6 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
         starts.insert(0, (math.nan, np.clip(given, -max_turn, max_turn)))
     if not starts:
         raise ValueError("no start: give spreads_deg or initial_turns")
-    s, noise = np.asarray(t.emitter, dtype=float), scenario.noise
     noise_vector = noise.as_vector()
     f = _block_function(sensors, block)
     opti = ca.Opti()

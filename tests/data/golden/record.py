@@ -137,10 +137,10 @@ def load(path: Path):
 
 
 def main(horizon_only: bool = False, only: str | None = None) -> None:
-    names = [name for name, _, _ in runs()]
-    if only is not None and only not in names:
-        raise SystemExit(f"--only {only}: no such run; the runs are {', '.join(names)}")
-    for name, scenario, kwargs in runs():
+    planned = runs()
+    if only is not None and only not in [name for name, _, _ in planned]:
+        raise SystemExit(f"--only {only}: no such run; the runs are {', '.join(name for name, _, _ in planned)}")
+    for name, scenario, kwargs in planned:
         if (horizon_only and kwargs["mode"] != "horizon") or (only is not None and name != only):
             continue
         result = run(scenario, kwargs)

@@ -126,6 +126,7 @@ def run_one(job: dict) -> dict:
         "wall_s": wall,
         "load_before": load_before,
         "load_after": load_average(),
+        "recorded": job.get("recorded"),
     })
 
 
@@ -135,9 +136,12 @@ def key_of(run: dict) -> tuple:
 
 def jobs_of(args) -> list[dict]:
     jobs = []
+    # When and on which code every run was made: a row kept from an older campaign says so in the tables.
+    info = machine_info()
+    recorded = f"{info['date'][:16]} {(info['git_commit'] or 'unknown')[:7]}{'+changes' if info['git_tracked_changes'] else ''}"
     for name in args.scenarios:
         for seed in args.seeds:
-            base = dict(scenario=name, seed=seed, steps=args.steps, horizon=args.horizon, save=args.save)
+            base = dict(scenario=name, seed=seed, steps=args.steps, horizon=args.horizon, save=args.save, recorded=recorded)
             jobs.append({**base, "mode": "myopic", "variant": ""})
             jobs.extend({**base, "mode": "horizon", "variant": v} for v in args.variants)
     # Longest first (horizon runs), so that two workers finish together.
@@ -166,8 +170,8 @@ def tables(runs: list[dict], steps: int, horizon: int, variants) -> str:
     verdict = []
     for variant in variants:
         out.append(f"\n### horizon `{variant}` against myopic ({steps} steps, H = {horizon})\n")
-        out.append("| scenario | team | seed | myopic: to 1e-3 / 1e-4 (s) | horizon: to 1e-3 / 1e-4 (s) | gain 1e-3 / 1e-4 | final A_1sigma myopic / horizon (m^2) | fallbacks | wall myopic / horizon (s), load |")
-        out.append("|---|---|---|---|---|---|---|---|---|")
+        out.append("| scenario | team | seed | myopic: to 1e-3 / 1e-4 (s) | horizon: to 1e-3 / 1e-4 (s) | gain 1e-3 / 1e-4 | final A_1sigma myopic / horizon (m^2) | fallbacks | wall myopic / horizon (s), load | horizon run recorded |")
+        out.append("|---|---|---|---|---|---|---|---|---|---|")
         for name in names:
             seeds = sorted({r["seed"] for r in runs if r["scenario"] == name and r["steps"] == steps})
             for seed in seeds:
@@ -188,7 +192,8 @@ def tables(runs: list[dict], steps: int, horizon: int, variants) -> str:
                     out.append(
                         f"| {name} | {i + 1} | {seed} | {' / '.join(map(_seconds, tm))} | {' / '.join(map(_seconds, th))} | "
                         f"{' / '.join(map(_pct, gains))} | {fm:.3g} / {fh:.3g} | {h['fallback_steps']} | "
-                        f"{m['wall_s']:.0f} / {h['wall_s']:.0f}, {h['load_before']:.1f}-{h['load_after']:.1f} |"
+                        f"{m['wall_s']:.0f} / {h['wall_s']:.0f}, {h['load_before']:.1f}-{h['load_after']:.1f} | "
+                        f"{h.get('recorded') or 'not recorded'} |"
                     )
     out.append("\n### quality target: horizon no later than myopic on both levels, every team; bunched starts >= 10 % sooner\n")
     out.append("| variant | met on | missed (scenario, team, seed: gains 1e-3 / 1e-4) |")

@@ -278,7 +278,7 @@ def _report_result(result, label: str) -> list[str]:
 
 def _horizon_options(args) -> dict:
     """The horizon planner's options the command line asks for (``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``,
-    ``--cold-start``, ``--proximal``, ``--joint``, ``--terminal-allocation``)."""
+    ``--cold-start``, ``--proximal``, ``--joint``, ``--guide``, ``--terminal-allocation``)."""
     circle = getattr(args, "circle_horizon", None)
     if circle is not None and circle > args.horizon:
         raise UsageError(f"--circle-horizon ({circle}) must not exceed --horizon ({args.horizon})")
@@ -293,6 +293,10 @@ def _horizon_options(args) -> dict:
         options["proximal"] = proximal
     if getattr(args, "joint", False):
         options["split_teams"] = False
+    if getattr(args, "guide", False):
+        if getattr(args, "joint", False):
+            raise UsageError("--guide plans the teams it does not guide each with its own NLP: it cannot go with --joint")
+        options["guide"] = True
     allocation = getattr(args, "terminal_allocation", "final")
     if allocation != "final":
         options["terminal_allocation"] = allocation
@@ -309,7 +313,13 @@ def _horizon_planner(scenario, args):
     """The horizon planner the command line asks for (``--horizon`` and :func:`_horizon_options`)."""
     from ..steering import RecedingHorizonPlanner
 
-    return RecedingHorizonPlanner(scenario, horizon=args.horizon, gradient=args.gradient, **_horizon_options(args))
+    options = _horizon_options(args)
+    try:
+        return RecedingHorizonPlanner(scenario, horizon=args.horizon, gradient=args.gradient, **options)
+    except ValueError as exc:
+        if options.get("guide") and "guide=True" in str(exc):  # the scenario has what the guide does not plan for
+            raise UsageError(f"--guide: {exc}") from exc
+        raise
 
 
 def _simulate(scenario, args, mode: str, description: str):

@@ -195,6 +195,10 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
     parser.add_argument("--joint", action="store_true",
                         help="plan every team with one horizon NLP at every step (default: each team with its own while "
                              "the teams are too far apart for their separation rows to matter)")
+    parser.add_argument("--guide", action="store_true",
+                        help="horizon: fly each fixed-sensor team by the mission guide, a coarse plan of its whole approach, "
+                             "until it is within 5 km of its keep-out circle (scenarios without no-fly zones, operating area "
+                             "or hard threat circles)")
     parser.add_argument("--terminal-allocation", choices=("final", "nodes", "current"), default="final",
                         help="the sensors of a dynamic team's planned measurements in the horizon NLP: the terminal ones of eq. (21)'s "
                              "allocation at the last plan's final node (final), those and every node's at the last plan's nodes "

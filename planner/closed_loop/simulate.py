@@ -158,6 +158,7 @@ def simulate(
         "split_teams": getattr(loop.planner, "split_teams", None) if mode == "horizon" else None,
         "terminal_allocation": getattr(loop.planner, "terminal_allocation", None) if mode == "horizon" else None,
         "criterion": getattr(loop.planner, "criterion", None) if mode == "horizon" else None,
+        "guide": bool(getattr(loop.planner, "guide", False)) if mode == "horizon" else None,
         "solve_timeout": getattr(getattr(loop.planner, "watchdog", None), "timeout", None) if mode == "horizon" else None,
         "information": scenario.information,
         "loss": loss,

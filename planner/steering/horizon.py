@@ -19,18 +19,16 @@ point worse than its start, or the safety layer does not certify the step, the s
 back to the certified myopic step and says so.
 
 What the objective's terms stand for: the information gathered so far, plus every planned
-measurement with the allocation in force, plus ``M`` measurements at the final node that
-stand for the mission after the horizon (``terminal="fixed"``: ``terminal_steps``, default
-three spans; ``terminal="time_left"``: the steps the mission has left after the horizon,
-``max(steps_left - span, 0)``, so that the final node weighs what the rest of the mission
-will gather there, :meth:`RecedingHorizonPlanner.terminal_count`); then
-the range force of eq. (8) and the soft factors of eq. (19), averaged over the planned
-steps and weighted by ``w``, the planned share of the information (so that, as
-information accumulates, they keep the weight relative to log det that they have in the
-paper's one-step objective).
+measurement with the allocation in force, plus ``M`` measurements at the final node that stand
+for the mission after the horizon (``terminal="fixed"``: ``terminal_steps``, default three
+spans; ``terminal="time_left"``: ``max(steps_left - span, 0)``, what the rest of the mission
+will gather there, :meth:`RecedingHorizonPlanner.terminal_count`); then the range force of
+eq. (8) and the soft factors of eq. (19), averaged over the planned steps and weighted by
+``w``, the planned share of the information (so that they keep the weight relative to log
+det that they have in the paper's one-step objective).
 
-Adaptive effort (``circle_horizon``): while every team circles its emitter, nothing far
-ahead changes the plan much; a shorter horizon then plans the same first step for less.
+Adaptive effort (``circle_horizon``): a shorter horizon while every team circles its emitter.
+Far-out teams can be flown by a coarse plan of their whole approach first (``guide``).
 """
 
 from __future__ import annotations
@@ -48,6 +46,7 @@ from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_esc
 from .horizon_nlp import DEFAULT_IPOPT, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
+from .guide import MissionGuide
 from .horizon_split import TeamSplit
 from .kinematics import keep_out_step, wrap_angle
 from .myopic import MyopicPlanner
@@ -232,6 +231,8 @@ class RecedingHorizonPlanner:
         fatrop only: s, the longest a fatrop solve may take, each run in a child process
         (:mod:`planner.steering.watchdog`; status ``"Timeout (watchdog) after T s"``, then the
         rescue). Default None: in-process, no limit (README, "Known defect").
+    guide : bool
+        Fly each fixed team by the mission guide while it is far out (:mod:`~planner.steering.guide`).
     """
 
     def __init__(
@@ -260,6 +261,7 @@ class RecedingHorizonPlanner:
         terminal_allocation: str = "final",
         criterion: str = "sum",
         solve_timeout: float | None = None,
+        guide: bool = False,
     ):
         self.layout = layout_of(scenario)
         self.myopic = MyopicPlanner(scenario, gradient=gradient)
@@ -268,7 +270,7 @@ class RecedingHorizonPlanner:
             hard_threats=hard_threats, warm_start=warm_start, blocks=blocks, terminal_steps=terminal_steps, terminal=terminal,
             ipopt_options=ipopt_options, circle_horizon=circle_horizon, circle_distance=circle_distance, constraint_set=constraint_set,
             rescue=rescue, cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation,
-            criterion=criterion, solve_timeout=solve_timeout,
+            criterion=criterion, solve_timeout=solve_timeout, guide=guide,
         )
         self.scenario = scenario
         self._settings = settings.arguments
@@ -312,6 +314,7 @@ class RecedingHorizonPlanner:
         self.jit_used = False  # the last solve ran compiled callbacks
         self.split_teams = settings.split_teams
         self._split = TeamSplit(self) if self.split_teams and self.layout.n_teams > 1 else None
+        self.guide, self._guide = settings.guide, (MissionGuide(self, HorizonPlan) if settings.guide else None)
 
     def for_scenario(self, scenario) -> "RecedingHorizonPlanner":
         """A planner of the same settings for another scenario (the closed loop's re-plans after a UAV is lost)."""
@@ -369,6 +372,8 @@ class RecedingHorizonPlanner:
         self._use(self._full)
         if self._split is not None:
             self._split.reset()
+        if self._guide is not None:
+            self._guide.reset()
 
     def problem(self, team_sensors, constraints=None):
         """The compiled NLP for one sensor pattern and constraint set (built on first use, then cached).
@@ -470,6 +475,8 @@ class RecedingHorizonPlanner:
 
     def _plan(self, P, headings, S, team_sensors, priors, steps_left=None) -> HorizonPlan:
         t0 = time.perf_counter()
+        if self._guide is not None and self._guide.active and self._guide.update(P, S):
+            return replace(self._guide.plan(P, headings, S, team_sensors, priors, steps_left), solve_time=time.perf_counter() - t0)
         if self._split is not None and self._split.applies(P):
             plan = self._split.plan(P, headings, S, team_sensors, priors, steps_left=steps_left)
             return replace(plan, solve_time=time.perf_counter() - t0)

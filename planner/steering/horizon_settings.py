@@ -14,6 +14,7 @@ import numpy as np
 
 from models._checks import as_float
 
+from .guide import unsupported
 from .horizon_nlp import default_blocks
 from .stagewise_nlp import SOLVERS
 
@@ -68,6 +69,8 @@ class HorizonSettings:
         (:mod:`~planner.steering.horizon_split`).
     terminal_allocation : str
         One of :data:`TERMINAL_ALLOCATIONS`.
+    guide : bool
+        Fly far-out fixed teams by the mission guide (:mod:`~planner.steering.guide`).
     arguments : dict
         The keyword arguments as given (``constraint_set`` with its default filled in): what
         :meth:`~planner.steering.horizon.RecedingHorizonPlanner.for_scenario` passes on.
@@ -93,6 +96,7 @@ class HorizonSettings:
     terminal_allocation: str
     criterion: str
     solve_timeout: float | None
+    guide: bool
     arguments: dict
 
 
@@ -117,9 +121,18 @@ def _check_blocks(blocks, horizon: int) -> tuple:
     return blocks
 
 
+def _check_guide(scenario, hard_threats, split_teams) -> None:
+    why = unsupported(scenario) + (["every threat a hard circle (hard_threats=True)"] if hard_threats else [])
+    if why:
+        raise ValueError(f"guide=True plans no {' or '.join(why)}: this scenario has them (use guide=False)")
+    if not split_teams and len(scenario.teams) > 1:
+        raise ValueError("guide=True plans the teams it does not guide team by team: it needs split_teams=True")
+
+
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,
                      terminal_steps, terminal, ipopt_options, circle_horizon, circle_distance, constraint_set, rescue, cold_start,
-                     proximal=None, split_teams=True, terminal_allocation="final", criterion="sum", solve_timeout=None) -> HorizonSettings:
+                     proximal=None, split_teams=True, terminal_allocation="final", criterion="sum", solve_timeout=None,
+                     guide=False) -> HorizonSettings:
     """Check the planner's options (raising on the first bad one) and fill in their defaults."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
@@ -127,7 +140,9 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     separation = scenario.min_separation if min_separation is None else as_float("min_separation", min_separation, nonnegative=True)
     _check_flags(solver_options, ipopt_options, hard_threats=hard_threats, warm_start=warm_start, jit=jit, rescue=rescue,
-                 split_teams=split_teams)
+                 split_teams=split_teams, guide=guide)
+    if guide:
+        _check_guide(scenario, hard_threats, split_teams)
     if terminal not in TERMINALS:
         raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
     if terminal == "time_left" and terminal_steps is not None:
@@ -163,7 +178,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
                      terminal_steps=terminal_steps, terminal=terminal, ipopt_options=ipopt_options, circle_horizon=circle_horizon,
                      circle_distance=circle_distance, constraint_set=constraint_set, rescue=rescue,
                      cold_start=cold_start, proximal=proximal, split_teams=split_teams, terminal_allocation=terminal_allocation,
-                     criterion=criterion, solve_timeout=solve_timeout)
+                     criterion=criterion, solve_timeout=solve_timeout, guide=guide)
     full = _check_blocks(blocks, int(horizon))
     circle_blocks = None
     if circle_horizon is not None:
@@ -177,7 +192,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
         terminal=terminal, cold_start=cold_start, proximal=weight, split_teams=bool(split_teams),
-        terminal_allocation=terminal_allocation, criterion=criterion, solve_timeout=solve_timeout, arguments=arguments,
+        terminal_allocation=terminal_allocation, criterion=criterion, solve_timeout=solve_timeout, guide=bool(guide), arguments=arguments,
     )
 
 

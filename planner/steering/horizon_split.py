@@ -67,19 +67,23 @@ class TeamSplit:
             hp = self.planner
             scenario = hp.scenario
             team = scenario.replace(teams=(scenario.teams[i],), events=())
-            self.team_planners[i] = type(hp)(team, **{**hp._settings, "split_teams": False})
+            self.team_planners[i] = type(hp)(team, **{**hp._settings, "split_teams": False, "guide": False})
         return self.team_planners[i]
 
     def plan(self, P, headings, S, team_sensors, priors, steps_left=None):
         """Every team's plan from its own planner, merged (:func:`merged`)."""
         hp = self.planner
-        plans = []
-        for i, sl in enumerate(hp.layout.slices):
-            self.team_planner(i).sensors_out = out_of(hp.sensors_out, range(sl.start, sl.stop))
-            plans.append(self.team_planner(i)._plan(P[sl], headings[sl], S[i : i + 1], (team_sensors[i],), priors[i : i + 1],
-                                                    steps_left=steps_left))
+        plans = [self.plan_team(i, P, headings, S, team_sensors, priors, steps_left) for i in range(hp.layout.n_teams)]
         hp.jit_used = all(p.jit_used for p in self.team_planners)
         return merged(plans, hp.layout, [t.name for t in hp.scenario.teams])
+
+    def plan_team(self, i: int, P, headings, S, team_sensors, priors, steps_left=None):
+        """Team ``i``'s plan from its own planner (the arguments are every team's, as :meth:`plan` takes them)."""
+        hp = self.planner
+        sl = hp.layout.slices[i]
+        planner = self.team_planner(i)
+        planner.sensors_out = out_of(hp.sensors_out, range(sl.start, sl.stop))
+        return planner._plan(P[sl], headings[sl], S[i : i + 1], (team_sensors[i],), priors[i : i + 1], steps_left=steps_left)
 
     def discard_plans(self, teams=None) -> None:
         """No team planner (of ``teams``, default all) warm-starts from its last plan."""

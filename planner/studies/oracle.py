@@ -26,20 +26,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from models.fim import hybrid_fim, masked_fim_sx, sensor_masks
+from models.fim import hybrid_fim
 
 from ..closed_loop.recorder import info_stats
+from ..steering.guide import INFORMATION_SCALE, block_function, fan_turns
 
 __all__ = ["OpenLoopOptimum", "open_loop_optimum", "earliest_time", "flight_information"]
 
-# Information entries are kept in these units (what a step of a team gathers 40 km out is
-# about 1; on the hard circle several hundred).
-_SCALE = 1e-3
 _SPREADS_DEG = (10.0, 20.0, 40.0)
 
 
@@ -83,26 +80,6 @@ def flight_information(positions, sensors, emitter, noise) -> np.ndarray:
     return sum((hybrid_fim(P[k], tuple(sensors), emitter, noise) for k in range(P.shape[0])), np.zeros((2, 2)))
 
 
-@lru_cache(maxsize=8)
-def _block_function(sensors: tuple, block: int) -> ca.Function:
-    """``(z, u, emitter, noise, step) -> (z_next, information entries)`` of one block: ``block`` turns of ``u`` each, then moves."""
-    K = len(sensors)
-    z, u = ca.SX.sym("z", 3 * K), ca.SX.sym("u", K)
-    s, noise, step = ca.SX.sym("s", 2), ca.SX.sym("noise", 5), ca.SX.sym("step")
-    masks = ca.DM(sensor_masks(sensors))
-    psi = [z[3 * j] for j in range(K)]
-    pos = [z[3 * j + 1 : 3 * j + 3] for j in range(K)]
-    gathered = ca.SX.zeros(2, 2)
-    for _ in range(block):
-        for j in range(K):
-            psi[j] = psi[j] + u[j]
-            pos[j] = pos[j] + step * ca.vertcat(ca.cos(psi[j]), ca.sin(psi[j]))
-        gathered += masked_fim_sx(ca.horzcat(*pos).T, s, noise, masks)
-    z_next = ca.vertcat(*[ca.vertcat(psi[j], pos[j]) for j in range(K)])
-    entries = _SCALE * ca.vertcat(gathered[0, 0], gathered[0, 1], gathered[1, 1])
-    return ca.Function("oracle_block", [z, u, s, noise, step], [z_next, entries])
-
-
 def _fly(P0, psi0, turns, step) -> tuple[np.ndarray, np.ndarray]:
     """Positions (n + 1, K, 2) and headings (n + 1, K) of per-step ``turns`` (n, K) from ``(P0, psi0)``."""
     headings = psi0 + np.concatenate([np.zeros((1, P0.shape[0])), np.cumsum(turns, axis=0)])
@@ -138,7 +115,7 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
     t, P0, psi0, sensors = _team_inputs(scenario, team)
     K, N, step, max_turn = P0.shape[0], int(steps) // block, scenario.step_length, scenario.max_turn
     s, noise = np.asarray(t.emitter, dtype=float), scenario.noise
-    starts = [(float(spread), _fan_turns(P0, psi0, s, spread, N, block, max_turn)) for spread in spreads_deg]
+    starts = [(float(spread), fan_turns(P0, psi0, s, spread, N, block, max_turn)) for spread in spreads_deg]
     if initial_turns is not None:
         given = np.asarray(initial_turns, dtype=float)
         if given.shape != (N, K) or not np.all(np.isfinite(given)):
@@ -147,14 +124,15 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
     if not starts:
         raise ValueError("no start: give spreads_deg or initial_turns")
     noise_vector = noise.as_vector()
-    f = _block_function(sensors, block)
+    f = block_function(sensors, block)
+    no_threats = np.zeros((0, 3))
     opti = ca.Opti()
     Z, M, U = opti.variable(3 * K, N + 1), opti.variable(3, N + 1), opti.variable(K, N)
-    start = _SCALE * hybrid_fim(P0, sensors, s, noise)  # the measurement at the start
+    start = INFORMATION_SCALE * hybrid_fim(P0, sensors, s, noise)  # the measurement at the start
     opti.subject_to(Z[:, 0] == np.concatenate([[psi0[j], *P0[j]] for j in range(K)]))
     opti.subject_to(M[:, 0] == np.array([start[0, 0], start[0, 1], start[1, 1]]))
     for n in range(N):
-        z_next, entries = f(Z[:, n], U[:, n], s, noise_vector, step)
+        z_next, entries, _, _ = f(Z[:, n], U[:, n], s, noise_vector, step, no_threats)
         opti.subject_to(Z[:, n + 1] == z_next)
         opti.subject_to(M[:, n + 1] == M[:, n] + entries)
         for j in range(K):
@@ -173,7 +151,7 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
         Z0 = np.concatenate([headings[::block, :, None], positions[::block]], axis=2).reshape(N + 1, 3 * K).T
         gathered = [np.array([start[0, 0], start[0, 1], start[1, 1]])]
         for n in range(N):
-            gathered.append(gathered[-1] + np.asarray(f(Z0[:, n], turns0[n], s, noise_vector, step)[1]).ravel())
+            gathered.append(gathered[-1] + np.asarray(f(Z0[:, n], turns0[n], s, noise_vector, step, no_threats)[1]).ravel())
         opti.set_initial(Z, Z0)
         opti.set_initial(U, turns0.T)
         opti.set_initial(M, np.array(gathered).T)
@@ -195,17 +173,6 @@ def open_loop_optimum(scenario, team: int = 0, steps: int = 1000, *, block: int 
     if best is None:
         raise RuntimeError(f"no start of the open-loop NLP was solved: {tried}")
     return best
-
-
-def _fan_turns(P0, psi0, s, spread_deg: float, N: int, block: int, max_turn: float) -> np.ndarray:
-    """(N, K) block turns: the first block turns each UAV towards its fanned course (as far as the limit allows), then straight."""
-    K = P0.shape[0]
-    to_s = math.atan2(*(s - P0.mean(axis=0))[::-1])
-    courses = to_s + np.radians(np.linspace(-spread_deg, spread_deg, K) if K > 1 else [0.0])
-    change = (courses - psi0 + np.pi) % (2 * np.pi) - np.pi
-    turns = np.zeros((N, K))
-    turns[0] = np.clip(change / block, -max_turn, max_turn)
-    return turns
 
 
 def _within_limits(P, s, hard_radius: float, min_separation: float, rtol: float = 1e-6) -> bool:

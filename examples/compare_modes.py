@@ -16,6 +16,8 @@ Run ``python examples/compare_modes.py --steps 2000 --out out/compare`` (the thr
 scenarios, a few minutes on two cores: the horizon takes some 20-60 ms a step), or
 ``--only fig1a_sc_sc fig1e_mixed --steps 3000`` for the paper's. ``--steps 300`` is a quick
 look (too short for ``A_1sigma`` to reach 1e-4 m^2: the table then says ``never``).
+``--guide`` flies the horizon's far-out teams by the mission guide (``guide=True``; the
+scenarios with no-fly zones or hard threat circles run without it, and say so).
 """
 
 # %%
@@ -26,8 +28,9 @@ import math
 import time
 from pathlib import Path
 
-from planner import load_scenario, simulate
+from planner import RecedingHorizonPlanner, load_scenario, simulate
 from planner.plotting import plot_comparison, save_figure
+from planner.steering.guide import unsupported
 from planner.studies.comparison import (
     DEFAULT_TARGET_AREA,
     TARGET_AREAS,
@@ -45,13 +48,21 @@ DEFAULT_STEPS = 2000
 
 
 # %%
-def compare(name: str, steps: int, seed: int, horizon: int, target_area: float, out_dir: Path) -> dict:
-    """Both modes on one scenario: ``{"rows": [TeamComparison, ...], "gains": [TargetGain, ...]}``."""
+def compare(name: str, steps: int, seed: int, horizon: int, target_area: float, out_dir: Path, guide: bool = False) -> dict:
+    """Both modes on one scenario: ``{"rows": [TeamComparison, ...], "gains": [TargetGain, ...]}``.
+
+    ``guide``: the horizon flies far-out teams by the mission guide where the scenario allows it.
+    """
     scenario = load_scenario(SCENARIOS / f"{name}.toml")
+    planner = None
+    if guide and unsupported(scenario):
+        print(f"{name}: the guide plans no {' or '.join(unsupported(scenario))}: the horizon runs without it")
+    elif guide:
+        planner = RecedingHorizonPlanner(scenario, horizon=horizon, guide=True)
     results = {}
     for mode in ("myopic", "horizon"):
         t0 = time.perf_counter()
-        results[mode] = simulate(scenario, steps=steps, mode=mode, seed=seed, horizon=horizon)
+        results[mode] = simulate(scenario, steps=steps, mode=mode, seed=seed, horizon=horizon, planner=planner if mode == "horizon" else None)
         print(f"{name}: {mode} {steps} steps in {time.perf_counter() - t0:.1f} s")
         results[mode].save(out_dir / name / mode)
     rows = compare_results(results, target_area)
@@ -68,11 +79,11 @@ def compare(name: str, steps: int, seed: int, horizon: int, target_area: float, 
 
 # %%
 def main(show: bool = True, steps: int = DEFAULT_STEPS, out_dir="out/compare", seed: int = 0, horizon: int = 20,
-         target_area: float = DEFAULT_TARGET_AREA, names=LOOKAHEAD) -> dict:
+         target_area: float = DEFAULT_TARGET_AREA, names=LOOKAHEAD, guide: bool = False) -> dict:
     """Run every scenario in both modes; return ``{scenario: {"rows": [...], "gains": [...]}}``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    table = {name: compare(name, steps, seed, horizon, target_area, out_dir) for name in names}
+    table = {name: compare(name, steps, seed, horizon, target_area, out_dir, guide) for name in names}
     gains = [g for entry in table.values() for g in entry["gains"]]
     for level in TARGET_AREAS:
         mine = [g for g in gains if g.target_area_m2 == level]
@@ -97,6 +108,7 @@ if __name__ == "__main__":
     parser.add_argument("--target-area", type=float, default=DEFAULT_TARGET_AREA,
                         help="the A_1sigma level of the figures-of-merit table (the gains table has 1e-3 and 1e-4 m^2)")
     parser.add_argument("--only", nargs="*", default=list(LOOKAHEAD), choices=NAMES, help="scenarios (default: the look-ahead ones)")
+    parser.add_argument("--guide", action="store_true", help="the horizon flies far-out teams by the mission guide (where allowed)")
     args = parser.parse_args()
     main(show=False, steps=args.steps, out_dir=args.out, seed=args.seed, horizon=args.horizon,
-         target_area=args.target_area, names=tuple(args.only))
+         target_area=args.target_area, names=tuple(args.only), guide=args.guide)

@@ -135,7 +135,10 @@ def test_compare_modes_prints_the_gains(tmp_path, capsys):
     # examples/compare_modes.py: both modes on a look-ahead scenario (by default all three), the
     # times to 1e-3 and 1e-4 m^2 with the horizon's gain, the figures of merit and a figure.
     example = load_example("compare_modes")
-    assert example.main.__defaults__[-1] == example.LOOKAHEAD and set(example.LOOKAHEAD) <= set(example.NAMES)
+    import inspect
+
+    defaults = {k: v.default for k, v in inspect.signature(example.main).parameters.items()}
+    assert defaults["names"] == example.LOOKAHEAD and set(example.LOOKAHEAD) <= set(example.NAMES) and defaults["guide"] is False
     out = example.main(show=False, steps=6, out_dir=tmp_path, horizon=4, names=("lookahead_pocket",))
     gains = out["lookahead_pocket"]["gains"]
     assert sorted(g.target_area_m2 for g in gains) == [1e-4, 1e-3]  # one team, two levels

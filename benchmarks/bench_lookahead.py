@@ -32,7 +32,8 @@ allocation (``terminal_allocation="current"``, the planner before 2026-12-20) in
 ``alloc-nodes`` every node's measurements of eq. (21)'s allocation at the previous plan's nodes too (``"nodes"``),
 ``steps`` the information term the mean of each planned step's own log det (``criterion="steps"``),
 ``cold-fatrop`` cold starts by fatrop under the watchdog (``cold_start="fatrop"``, ``solve_timeout=2``),
-``ipopt-2s`` IPOPT's cold starts and rescues limited to 2 s instead of 0.5 s. Horizon runs take 2-50 ms a step
+``ipopt-2s`` IPOPT's cold starts and rescues limited to 2 s instead of 0.5 s, ``guide`` far-out teams flown by the mission
+guide (``guide=True``; a scenario it refuses is recorded as refused, with the reason). Horizon runs take 2-50 ms a step
 on two shared cores (fatrop, H = 20, no JIT): all shipped scenarios, one seed, 2000 steps,
 about 10 minutes with two workers (dynamic12, 12 UAVs, is most of it).
 """
@@ -82,6 +83,7 @@ VARIANTS = {
     "steps": {"criterion": "steps"},
     "cold-fatrop": {"cold_start": "fatrop", "solve_timeout": 2.0},
     "ipopt-2s": {"ipopt_options": {"max_wall_time": 2.0}},
+    "guide": {"guide": True},
 }
 """Horizon planner settings compared (``RecedingHorizonPlanner`` keyword arguments); ``today`` is the default planner."""
 
@@ -103,7 +105,11 @@ def run_one(job: dict) -> dict:
     scenario = load_scenario(SCENARIOS / f"{job['scenario']}.toml")
     planner = None
     if job["mode"] == "horizon":
-        planner = RecedingHorizonPlanner(scenario, horizon=job["horizon"], **VARIANTS[job["variant"]])
+        try:
+            planner = RecedingHorizonPlanner(scenario, horizon=job["horizon"], **VARIANTS[job["variant"]])
+        except ValueError as e:  # a variant this scenario does not allow (the guide and no-fly zones)
+            return {**{k: job[k] for k in ("scenario", "seed", "mode", "variant", "steps", "horizon")}, "refused": str(e),
+                    "recorded": job.get("recorded")}
     load_before = load_average()
     t0 = time.perf_counter()
     result = simulate(scenario, steps=job["steps"], mode=job["mode"], seed=job["seed"], planner=planner)
@@ -179,6 +185,9 @@ def tables(runs: list[dict], steps: int, horizon: int, variants) -> str:
                 h = by.get((name, seed, "horizon", variant, steps, horizon))
                 if m is None or h is None:
                     continue
+                if "refused" in h:
+                    out.append(f"| {name} | all | {seed} | refused: {h['refused']} | | | | | | {h.get('recorded') or ''} |")
+                    continue
                 for i in range(len(m["final_area_1sigma_m2"])):
                     tm = [m["time_to_area_s"][a][i] for a in ("0.001", "0.0001")]
                     th = [h["time_to_area_s"][a][i] for a in ("0.001", "0.0001")]
@@ -238,7 +247,11 @@ def main(argv=None) -> int:
 
         def record(r):
             # Merged and written after every run: a long campaign can be read (and stopped) midway.
-            print(f"  {r['scenario']} seed {r['seed']} {r['mode']} {r['variant']}: {r['wall_s']:.0f} s, load {r['load_after']:.1f}", flush=True)
+            if "refused" in r:
+                print(f"  {r['scenario']} seed {r['seed']} {r['variant']}: refused ({r['refused']})", flush=True)
+            else:
+                print(f"  {r['scenario']} seed {r['seed']} {r['mode']} {r['variant']}: {r['wall_s']:.0f} s, load {r['load_after']:.1f}",
+                      flush=True)
             document["runs"] = [q for q in document.get("runs", []) if key_of(q) != key_of(r)] + [r]
             document.update(format=FORMAT, machine=machine_info(), variants={k: repr(v) for k, v in VARIANTS.items()})
             atomic_write_json(out, document)

@@ -41,6 +41,7 @@ import numpy as np
 from models.fim import masked_fim_sx, sensor_masks
 
 from .horizon_split import merged
+from .kinematics import unit, wrap_angle
 
 WINDOW_S = 1200.0
 """s: how far ahead the guide plans."""
@@ -184,16 +185,19 @@ class TeamGuide:
         self.opti, self.Z, self.M, self.U = opti, Zu, M, U
         self.turns = None  # (N, K) block turns of the last solve
 
-    def _objective_of(self, z0, m0, turns) -> float:
-        """The objective of block turns (N, K) from ``z0`` with the scaled prior ``m0`` (at the estimate of the last ``solve``)."""
-        z, m, penalty, logdets = z0, m0, 0.0, []
-        s = self.opti.value(self.s)
+    def _rollout(self, z0, m0, s, turns) -> tuple[list, list, float]:
+        """The block-end states and scaled information (N + 1 each, from ``z0``, ``m0``) of block turns (N, K), and the threat term."""
+        Zs, Ms, penalty = [z0], [m0], 0.0
         for n in range(self.N):
-            z, entries, threat, _ = self.f(z, turns[n], s, self.noise, self.step, self.threats)
-            m, penalty = m + np.asarray(entries).ravel(), penalty + float(threat)
-            if n + 1 in self.checkpoints:
-                logdets.append(np.log(m[0] * m[2] - m[1] ** 2))
-        return float(np.mean(logdets) + penalty / (self.N * self.block))
+            z_next, entries, threat, _ = self.f(Zs[-1], turns[n], s, self.noise, self.step, self.threats)
+            Zs.append(np.asarray(z_next).ravel())
+            Ms.append(Ms[-1] + np.asarray(entries).ravel())
+            penalty += float(threat)
+        return Zs, Ms, penalty
+
+    def _value(self, Ms, penalty: float) -> float:
+        """The objective of a rollout (:meth:`_rollout`), as the NLP's."""
+        return float(np.mean([np.log(Ms[n][0] * Ms[n][2] - Ms[n][1] ** 2) for n in self.checkpoints]) + penalty / (self.N * self.block))
 
     def start(self, P0, psi0, s, shift: int) -> np.ndarray:
         """The start's block turns: the last plan shifted by ``shift`` blocks (the last block repeated), else a straight fan."""
@@ -214,11 +218,7 @@ class TeamGuide:
         z0 = np.concatenate([[psi0[j], *P0[j]] for j in range(K)])
         m0 = INFORMATION_SCALE * np.array([prior[0, 0], prior[0, 1], prior[1, 1]]) + [FLOOR, 0.0, FLOOR]
         turns0 = self.start(P0, psi0, s, shift)
-        Zs, Ms = [z0], [m0]
-        for n in range(N):
-            z_next, entries, _, _ = self.f(Zs[-1], turns0[n], s, self.noise, self.step, self.threats)
-            Zs.append(np.asarray(z_next).ravel())
-            Ms.append(Ms[-1] + np.asarray(entries).ravel())
+        Zs, Ms, penalty0 = self._rollout(z0, m0, s, turns0)
         opti = self.opti
         opti.set_value(self.s, s)
         opti.set_value(self.z0, z0)
@@ -237,7 +237,7 @@ class TeamGuide:
         status = str(stats.get("return_status", "unknown"))
         turns = np.clip(np.asarray(turns, dtype=float).reshape(K, N).T, -self.max_turn, self.max_turn)
         if status not in USABLE or not np.all(np.isfinite(turns)) or not math.isfinite(value):
-            turns, status, value = turns0, f"{status} (the start kept)", self._objective_of(z0, m0, turns0)
+            turns, status, value = turns0, f"{status} (the start kept)", self._value(Ms, penalty0)
         self.turns = turns
         return turns, status, int(stats.get("iter_count", 0)), seconds, value
 
@@ -305,7 +305,7 @@ class MissionGuide:
             self.guides[i] = TeamGuide(hp.scenario.teams[i], hp.scenario)
         guide, expected = self.guides[i], self._expected[i]
         flown = expected is not None and np.allclose(P, expected[0], atol=1e-6) and np.allclose(
-            (headings - expected[1] + np.pi) % (2 * np.pi) - np.pi, 0.0, atol=1e-9)
+            wrap_angle(headings - expected[1]), 0.0, atol=1e-9)
         status, iterations, seconds, warm = "guide", 0, 0.0, guide.turns is not None
         if not flown or self._since[i] >= guide.block:
             shift = self._since[i] // guide.block if flown else 0
@@ -317,7 +317,7 @@ class MissionGuide:
         if per_step.shape[0] < hp.span:
             per_step = np.concatenate([per_step, np.repeat(per_step[-1:], hp.span - per_step.shape[0], axis=0)])
         psi = headings + np.cumsum(per_step[: hp.span], axis=0)
-        pos = P + np.cumsum(hp.layout.step_length * np.stack([np.cos(psi), np.sin(psi)], axis=-1), axis=0)
+        pos = P + np.cumsum(hp.layout.step_length * unit(psi), axis=0)
         self._since[i] += 1
         self._expected[i] = (pos[0].copy(), psi[0].copy())
         K = P.shape[0]

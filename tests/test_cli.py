@@ -190,6 +190,13 @@ def test_run_without_dynamic_teams_has_no_allocation_figure(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == ""
     assert (tmp_path / "trajectories.png").exists() and not (tmp_path / "allocation.png").exists()
+    # --no-figures: the result files alone, and the figures of the run before are gone (they were of another run)
+    proc = uavplan("run", FIG1A, "--steps", 3, "--out", tmp_path, "--quiet", "--no-figures")
+    assert proc.returncode == 0, proc.stderr
+    assert {p.name for p in tmp_path.iterdir()} == {"result.npz", "result.json"}
+    assert SimulationResult.load(tmp_path).steps == 3
+    proc = uavplan("run", FIG1A, "--steps", 3, "--out", tmp_path, "--no-figures", "--animate")
+    assert proc.returncode == 2 and "--no-figures" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_export_qgc_wpl_and_geojson(run_dir, tmp_path):
@@ -672,9 +679,9 @@ def test_montecarlo_workers_end_when_their_parent_is_killed(tmp_path, mode):
 
 
 def test_run_horizon_with_the_solver_options(tmp_path):
-    """--solver, --circle-horizon, --terminal reach the planner; the result says which solver and terminal planned."""
+    """--solver, --circle-horizon, --terminal reach the planner; the result says which solver and terminal planned (figures not drawn: the metadata is what is checked)."""
     proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "4", "--horizon", "6",
-                   "--solver", "ipopt", "--circle-horizon", "3", "--out", str(tmp_path / "ip"), "-q")
+                   "--solver", "ipopt", "--circle-horizon", "3", "--out", str(tmp_path / "ip"), "-q", "--no-figures")
     assert proc.returncode == 0, proc.stderr
     from planner import SimulationResult
 
@@ -682,32 +689,32 @@ def test_run_horizon_with_the_solver_options(tmp_path):
     assert result.metadata["solver"] == "ipopt" and result.metadata["horizon"] == 6 and result.metadata["jit"] is False
     assert result.metadata["terminal"] == "fixed"
     proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
-                   "--terminal", "time_left", "--out", str(tmp_path / "tl"), "-q")
+                   "--terminal", "time_left", "--out", str(tmp_path / "tl"), "-q", "--no-figures")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "tl").metadata["terminal"] == "time_left"
     assert SimulationResult.load(tmp_path / "tl").metadata["proximal"] == 1e-3
     assert SimulationResult.load(tmp_path / "tl").metadata["cold_start"] == "ipopt"
     proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
-                   "--cold-start", "fatrop", "--proximal", "0", "--out", str(tmp_path / "cf"), "-q")
+                   "--cold-start", "fatrop", "--proximal", "0", "--out", str(tmp_path / "cf"), "-q", "--no-figures")
     assert proc.returncode == 0, proc.stderr
     meta = SimulationResult.load(tmp_path / "cf").metadata
     assert meta["cold_start"] == "fatrop" and meta["proximal"] == 0.0 and meta["split_teams"] is True
     proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4", "--joint",
-                   "--out", str(tmp_path / "jt"), "-q")
+                   "--out", str(tmp_path / "jt"), "-q", "--no-figures")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "jt").metadata["split_teams"] is False
     assert SimulationResult.load(tmp_path / "jt").metadata["terminal_allocation"] == "final"
     proc = uavplan("run", str(SCENARIOS / "fig2_dynamic.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
-                   "--terminal-allocation", "current", "--out", str(tmp_path / "ta"), "-q")
+                   "--terminal-allocation", "current", "--out", str(tmp_path / "ta"), "-q", "--no-figures")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "ta").metadata["terminal_allocation"] == "current"
     assert SimulationResult.load(tmp_path / "ta").metadata["criterion"] == "sum"
     proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
-                   "--criterion", "steps", "--out", str(tmp_path / "cr"), "-q")
+                   "--criterion", "steps", "--out", str(tmp_path / "cr"), "-q", "--no-figures")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "cr").metadata["criterion"] == "steps"
     proc = uavplan("run", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4",
-                   "--solve-timeout", "30", "--out", str(tmp_path / "wd"), "-q")
+                   "--solve-timeout", "30", "--out", str(tmp_path / "wd"), "-q", "--no-figures")
     assert proc.returncode == 0, proc.stderr
     assert SimulationResult.load(tmp_path / "wd").metadata["solve_timeout"] == 30.0
     for extra in (["--cold-start", "fatrop"], ["--proximal", "0.1"]):

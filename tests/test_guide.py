@@ -19,6 +19,7 @@ from models.fim import hybrid_fim
 from planner import RecedingHorizonPlanner, simulate
 from planner.steering.guide import (
     FLOOR,
+    GuideUnsupported,
     HANDOVER_M,
     INFORMATION_SCALE,
     SEPARATION_FACTOR,
@@ -126,11 +127,11 @@ def test_what_the_guide_refuses(bunched):
     assert unsupported(bunched) == []
     concave = load("zones_concave.toml")
     assert "no-fly zones" in unsupported(concave)
-    with pytest.raises(ValueError, match="no-fly zones"):
+    with pytest.raises(GuideUnsupported, match="no-fly zones"):
         RecedingHorizonPlanner(concave, guide=True)
-    with pytest.raises(ValueError, match="hard_threats=True"):
+    with pytest.raises(GuideUnsupported, match="hard_threats=True"):
         RecedingHorizonPlanner(bunched, guide=True, hard_threats=True)
-    with pytest.raises(ValueError, match="split_teams=True"):
+    with pytest.raises(GuideUnsupported, match="split_teams=True"):
         RecedingHorizonPlanner(bunched, guide=True, split_teams=False)
     with pytest.raises((TypeError, ValueError), match="guide"):
         RecedingHorizonPlanner(bunched, guide="yes")
@@ -189,7 +190,7 @@ def test_the_command_line_flies_the_guide_and_refuses_what_it_does_not_plan(tmp_
     from planner.cli import main
     from planner.results import SimulationResult
 
-    args = ["run", str(scenario_dir / "lookahead_bunched.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4", "-q"]
+    args = ["run", str(scenario_dir / "lookahead_bunched.toml"), "--mode", "horizon", "--steps", "3", "--horizon", "4", "-q", "--no-figures"]
     assert main([*args, "--guide", "--out", str(tmp_path / "g")]) == 0
     result = SimulationResult.load(tmp_path / "g")
     assert result.metadata["guide"] is True and "guide: " in str(result.solver_status[0])

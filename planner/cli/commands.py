@@ -31,10 +31,12 @@ from .common import (
 
 
 def cmd_run(args) -> int:
+    if args.no_figures and args.animate:
+        raise UsageError("--animate draws the paths: it cannot go with --no-figures")
     scenario = _load_scenario(args.scenario)
     out = _check_out(Path(args.out) if args.out else _default_out(args.scenario), RUN_FILES)
     result = _simulate(scenario, args, args.mode, f"{Path(args.scenario).stem} ({args.mode})")
-    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames, quiet=args.quiet)
+    written = _write_run_outputs(result, out, animate=args.animate, frames=args.frames, quiet=args.quiet, figures=not args.no_figures)
     _print(args, *_report_result(result, f"{Path(args.scenario).name}, {args.mode}, seed {args.seed}"))
     _print(args, f"wrote {out}/: " + ", ".join(p.name for p in written))
     return 0

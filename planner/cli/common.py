@@ -228,15 +228,19 @@ def _remove_earlier_outputs(out: Path, writes) -> list[Path]:
     return stale
 
 
-def _write_run_outputs(result, out: Path, *, animate: bool, frames: int, quiet: bool = False) -> list[Path]:
+def _write_run_outputs(result, out: Path, *, animate: bool, frames: int, quiet: bool = False, figures: bool = True) -> list[Path]:
+    """The result files and (unless ``figures`` is False) its figures; whatever an earlier run left there and this one does not write is removed."""
     from .. import plotting
 
     dynamic = result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams)
+    drawn = figures
     figures = [("trajectories.png", plotting.plot_trajectories), ("metrics.png", plotting.plot_metrics)]
     if result.scenario is not None:
         figures.append(("safety.png", plotting.plot_safety))
     if dynamic:
         figures.append(("allocation.png", plotting.plot_allocation))
+    if not drawn:
+        figures, animate = [], False
     writes = {"result.npz", "result.json", "trajectories.gif"} if animate else {"result.npz", "result.json"}
     writes |= {name for name, _ in figures}
     _remove_earlier_outputs(out, writes)
@@ -312,14 +316,13 @@ def _horizon_options(args) -> dict:
 def _horizon_planner(scenario, args):
     """The horizon planner the command line asks for (``--horizon`` and :func:`_horizon_options`)."""
     from ..steering import RecedingHorizonPlanner
+    from ..steering.guide import GuideUnsupported
 
     options = _horizon_options(args)
     try:
         return RecedingHorizonPlanner(scenario, horizon=args.horizon, gradient=args.gradient, **options)
-    except ValueError as exc:
-        if options.get("guide") and "guide=True" in str(exc):  # the scenario has what the guide does not plan for
-            raise UsageError(f"--guide: {exc}") from exc
-        raise
+    except GuideUnsupported as exc:  # the scenario has what the guide does not plan for
+        raise UsageError(f"--guide: {exc}") from exc
 
 
 def _simulate(scenario, args, mode: str, description: str):

@@ -38,13 +38,15 @@ exit codes: 0 success, 2 bad usage or bad scenario file, 1 any other error.
 
 _RUN_EPILOG = f"""\
 writes into DIR: result.npz (every array of the result) and result.json (scenario,
-parameters, versions, seed, summary figures), trajectories.png, metrics.png,
-allocation.png (when a team allocates its sensors dynamically), trajectories.gif (--animate).
+parameters, versions, seed, summary figures), trajectories.png, metrics.png, safety.png,
+allocation.png (when a team allocates its sensors dynamically), trajectories.gif (--animate);
+with --no-figures the two result files alone (uavplan export and the library read them).
 
 examples:
   {PROG} run examples/scenarios/fig1a_sc_sc.toml
   {PROG} run examples/scenarios/fig2_dynamic.toml --mode horizon --horizon 10 --steps 300 --out out/fig2h
   {PROG} run examples/scenarios/fig1e_mixed.toml --seed 7 --animate --frames 80 --quiet
+  {PROG} run examples/scenarios/fig1d_tdoa_aoa.toml --steps 5000 --no-figures --out out/long
 """
 
 _COMPARE_EPILOG = f"""\
@@ -259,6 +261,8 @@ def _add_run(sub, formatter) -> None:
     p.add_argument("--out", metavar="DIR", help="output directory (default: out/<scenario name>)")
     p.add_argument("--animate", action="store_true", help="also write trajectories.gif")
     p.add_argument("--frames", type=_positive_int, default=60, metavar="N", help="frames of the animation (default: 60)")
+    p.add_argument("--no-figures", action="store_true",
+                   help="write result.npz and result.json only (figures an earlier run left in DIR are removed)")
     _common(p)
     p.set_defaults(handler=cmd_run)
 

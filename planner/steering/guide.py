@@ -130,6 +130,10 @@ def fan_turns(P0, psi0, s, spread_deg: float, N: int, block: int, max_turn: floa
     return turns
 
 
+class GuideUnsupported(ValueError):
+    """The planner's options or scenario ask the guide for what it does not plan (``guide=True``)."""
+
+
 def unsupported(scenario) -> list[str]:
     """What of ``scenario`` the guide does not plan for (empty: it can guide)."""
     why = []

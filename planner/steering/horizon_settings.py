@@ -14,7 +14,7 @@ import numpy as np
 
 from models._checks import as_float
 
-from .guide import unsupported
+from .guide import GuideUnsupported, unsupported
 from .horizon_nlp import default_blocks
 from .stagewise_nlp import SOLVERS
 
@@ -124,9 +124,9 @@ def _check_blocks(blocks, horizon: int) -> tuple:
 def _check_guide(scenario, hard_threats, split_teams) -> None:
     why = unsupported(scenario) + (["every threat a hard circle (hard_threats=True)"] if hard_threats else [])
     if why:
-        raise ValueError(f"guide=True plans no {' or '.join(why)}: this scenario has them (use guide=False)")
+        raise GuideUnsupported(f"guide=True plans no {' or '.join(why)}: this scenario has them (use guide=False)")
     if not split_teams and len(scenario.teams) > 1:
-        raise ValueError("guide=True plans the teams it does not guide team by team: it needs split_teams=True")
+        raise GuideUnsupported("guide=True plans the teams it does not guide team by team: it needs split_teams=True")
 
 
 def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient, min_separation, hard_threats, warm_start, blocks,

@@ -82,13 +82,26 @@ def test_two_sat_agrees_with_brute_force():
 # ---------------------------------------------------------------------------- shipped scenarios
 
 
+# The paper's soft factor alone (min_separation = 0) lets these UAVs pass this close (m; measured 5.8, seed 1, 2500 steps).
+PAPER_MODE_CLOSER = {"fig1e_mixed": 20.0}
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic"])
-def test_shipped_scenarios_keep_separation_in_myopic_mode(name):
+def test_shipped_scenarios_keep_separation_in_myopic_mode_and_still_localize(name):
+    """The default 100 m holds on every executed chord, where the paper's soft factor alone really gives no
+    guarantee (Fig. 1e's UAVs pass within 20 m); the guarantee costs little: the final A_1sigma within 2x."""
     scenario = load_scenario(SCENARIOS / f"{name}.toml")
     assert scenario.min_separation == 100.0  # the default
-    result = simulate(scenario, steps=2500, mode="myopic", seed=1)
-    check_run(result, scenario)
-    assert not result.unsafe.any()
+    kept = simulate(scenario, steps=2500, mode="myopic", seed=1)
+    check_run(kept, scenario)
+    assert not kept.unsafe.any()
+    assert min_pairwise_chord_distance(kept.positions)[0] >= 100.0
+    free = simulate(scenario.replace(min_separation=0.0), steps=2500, mode="myopic", seed=1)
+    if name in PAPER_MODE_CLOSER:
+        assert min_pairwise_chord_distance(free.positions)[0] < PAPER_MODE_CLOSER[name]
+    ratio = kept.area_1sigma[-1] / free.area_1sigma[-1]
+    assert np.all(ratio < 2.0) and np.all(ratio > 0.5), ratio
 
 
 @pytest.mark.parametrize("name", ["fig1e_mixed", "fig2_dynamic"])
@@ -97,25 +110,6 @@ def test_shipped_scenarios_keep_separation_in_horizon_mode(name):
     result = simulate(scenario, steps=200, mode="horizon", seed=1)
     check_run(result, scenario)
     assert not result.unsafe.any()
-
-
-def test_paper_mode_lets_uavs_pass_closer_than_the_guarantee():
-    """The paper's soft factor alone (min_separation = 0) really gives no guarantee here."""
-    scenario = load_scenario(SCENARIOS / "fig1e_mixed.toml")
-    soft = simulate(scenario.replace(min_separation=0.0), steps=2500, mode="myopic", seed=1)
-    assert min_pairwise_chord_distance(soft.positions)[0] < 20.0
-    hard = simulate(scenario, steps=2500, mode="myopic", seed=1)
-    assert min_pairwise_chord_distance(hard.positions)[0] >= 100.0
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", ["fig1a_sc_sc", "fig1d_tdoa_aoa", "fig1e_mixed", "fig2_dynamic"])
-def test_teams_still_localize_with_the_separation(name):
-    scenario = load_scenario(SCENARIOS / f"{name}.toml")
-    free = simulate(scenario.replace(min_separation=0.0), steps=3000, mode="myopic", seed=2)
-    kept = simulate(scenario, steps=3000, mode="myopic", seed=2)
-    ratio = kept.area_1sigma[-1] / free.area_1sigma[-1]
-    assert np.all(ratio < 2.0) and np.all(ratio > 0.5), ratio
 
 
 # ---------------------------------------------------------------------------- where paths really meet

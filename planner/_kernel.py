@@ -8,8 +8,15 @@ kernel from two threads at once.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+
 import casadi as ca
 import numpy as np
+
+from models._checks import COMPILED_CACHE_SIZE
+
+_THREAD = threading.local()
 
 
 class BufferedFunction:
@@ -62,3 +69,24 @@ class BufferedFunction:
             return tuple(np.array(r).reshape(s, order="F") if len(s) == 2 else np.array(r).ravel() for r, s in zip(res, self._shapes))
         self._eval()
         return tuple(out.reshape(shape, order="F").copy() for out, shape in zip(self._outs, self._shapes))
+
+
+def thread_kernels(cache: str, key, build):
+    """The calling thread's ``build()`` for ``key`` in its cache named ``cache``, built on first use.
+
+    For kernels (:class:`BufferedFunction`): their buffers must not be shared between threads,
+    so every thread keeps its own. At most ``COMPILED_CACHE_SIZE`` keys per cache (a dynamic
+    team has up to 3^K sensor combinations; least recently used first out).
+    """
+    caches = getattr(_THREAD, "caches", None)
+    if caches is None:
+        caches = _THREAD.caches = {}
+    kept = caches.setdefault(cache, OrderedDict())
+    kernels = kept.get(key)
+    if kernels is None:
+        kernels = kept[key] = build()
+        while len(kept) > COMPILED_CACHE_SIZE:
+            kept.popitem(last=False)
+    else:
+        kept.move_to_end(key)
+    return kernels

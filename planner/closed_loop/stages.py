@@ -20,6 +20,7 @@ import logging
 import time
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from models._checks import MIN_RANGE, MIN_UAVS
@@ -27,6 +28,7 @@ from models.fim import build_fim
 from models.measure import Measurement, build_measurement_model, wrap_angle
 from models.sensors import ANGLE_KINDS, measurement_size, value_kinds
 
+from .._kernel import BufferedFunction, thread_kernels
 from ..allocation import allocate_avoiding, first_combination, out_of
 from ..steering import MyopicPlanner
 from ..steering.horizon_certify import discard_changed, failed_teams, failure_note, others_left_out
@@ -111,6 +113,23 @@ def _effective(kinds: tuple[str, ...], usable: np.ndarray) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+def _build_measure_kernel(kinds: tuple[str, ...]) -> BufferedFunction:
+    """``(uav_positions, emitter, noise) -> (values, covariance, hybrid FIM)`` of ``kinds``, dense, through buffers.
+
+    It calls the models' compiled functions (:func:`build_measurement_model`, :func:`build_fim`)
+    as they are, so its numbers are theirs bit for bit; one call instead of two plain ones
+    saves about half a millisecond a team-step.
+    """
+    model, fim = build_measurement_model(kinds), build_fim(kinds)
+    args = [ca.MX.sym(model.name_in(i), model.sparsity_in(i)) for i in range(model.n_in())]
+    values, cov, _ = model(*args)
+    return BufferedFunction(ca.Function("measure", args, [ca.densify(values), ca.densify(ca.vec(cov)), ca.densify(fim(*args))]))
+
+
+def _measure_kernel(kinds: tuple[str, ...]) -> BufferedFunction:
+    return thread_kernels("measure", kinds, lambda: _build_measure_kernel(kinds))
+
+
 def measure(
     team: TeamState, kinds, positions: np.ndarray, faults: Faults, rng: np.random.Generator, noise_vec, k: int
 ) -> Observation | None:
@@ -137,10 +156,9 @@ def measure(
         members, eff_kinds, P_eff, P_eff_seen = uavs[eff], tuple(kinds[j] for j in eff), P_team[eff], P_seen[eff]
     if not eff_kinds or measurement_size(eff_kinds) == 0:
         return None
-    values, cov, _ = build_measurement_model(eff_kinds)(P_eff, team.emitter, noise_vec)
-    values = np.array(values).ravel()
+    values, cov, fim = _measure_kernel(eff_kinds)(P_eff, team.emitter, noise_vec)
     try:
-        chol = np.linalg.cholesky(np.array(cov))
+        chol = np.linalg.cholesky(cov.reshape(values.shape[0], values.shape[0]))
     except np.linalg.LinAlgError:
         log.warning("step %d: a team's noise covariance is not positive definite; no measurement", k)
         return None
@@ -153,7 +171,6 @@ def measure(
     z[mask] = wrap_angle(z[mask])
     if not np.all(np.isfinite(z)):
         return None
-    fim = np.array(build_fim(eff_kinds)(P_eff, team.emitter, noise_vec))
     return Observation(Measurement(P_eff_seen, eff_kinds, z), members, fim)
 
 

@@ -10,8 +10,6 @@ times in one call.
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
 from functools import lru_cache
 
 import casadi as ca
@@ -20,15 +18,12 @@ from models._checks import COMPILED_CACHE_SIZE
 from models.noise import NOISE_SIZE
 from models.sensors import ANGLE_KINDS, measurement_blocks, value_kinds
 
-from .._kernel import BufferedFunction
+from .._kernel import BufferedFunction, thread_kernels
 
 # Order of the Taylor summary of the incremental estimator (the cost of the summarised
 # measurements is kept as a cubic in the offset from the linearisation point); the next
 # order is kept too, to bound the truncation error.
 TAYLOR_ORDER = 3
-
-_THREAD = threading.local()
-
 
 # Every kernel takes one measurement record per column: the UAV positions flattened column
 # major (x_1..x_K, y_1..y_K), the values (m), the whitening matrix ``G = chol(Sigma)^-1``
@@ -149,19 +144,5 @@ def _build_taylor_terms(sensors: tuple[str, ...]) -> ca.Function:
 
 
 def _single_kernels(sensors: tuple[str, ...]) -> tuple[BufferedFunction, BufferedFunction]:
-    """Buffered ``(covariance, taylor_terms)`` kernels of one record of ``sensors``.
-
-    One pair per thread: a kernel's buffers must not be shared between threads. At most
-    ``COMPILED_CACHE_SIZE`` combinations are kept (least recently used first out).
-    """
-    cache = getattr(_THREAD, "kernels", None)
-    if cache is None:
-        cache = _THREAD.kernels = OrderedDict()
-    kernels = cache.get(sensors)
-    if kernels is None:
-        kernels = cache[sensors] = (BufferedFunction(_build_covariance(sensors)), BufferedFunction(_build_taylor_terms(sensors)))
-        while len(cache) > COMPILED_CACHE_SIZE:
-            cache.popitem(last=False)
-    else:
-        cache.move_to_end(sensors)
-    return kernels
+    """Buffered ``(covariance, taylor_terms)`` kernels of one record of ``sensors``, one pair per thread (:func:`thread_kernels`)."""
+    return thread_kernels("mle", sensors, lambda: (BufferedFunction(_build_covariance(sensors)), BufferedFunction(_build_taylor_terms(sensors))))

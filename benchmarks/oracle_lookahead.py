@@ -11,6 +11,7 @@ first second, which no planner does. Writes ``benchmarks/results_oracle.json``.
 Usage::
 
     .venv/bin/python benchmarks/oracle_lookahead.py [--scenario lookahead_bunched] [--levels 1e-3]
+    .venv/bin/python benchmarks/oracle_lookahead.py --levels 1e-4 --teams 2 --spreads 20 --between 1420 1640
 """
 
 from __future__ import annotations
@@ -97,12 +98,19 @@ def main(argv=None) -> int:
     parser.add_argument("--spreads", type=float, nargs="+", default=[10.0, 20.0, 40.0], help="the starts' fans, deg")
     parser.add_argument("--low", type=float, default=0.5, help="the bisection's first flight, as a share of the myopic time")
     parser.add_argument("--high-from", choices=("myopic", "horizon"), default="myopic", help="the bisection's last flight: that mode's time")
+    parser.add_argument("--teams", type=int, nargs="+", default=None, metavar="T", help="only these teams (1-based; default: all)")
+    parser.add_argument("--between", type=int, nargs=2, default=None, metavar=("LOW_S", "HIGH_S"),
+                        help="bisect between these flight lengths (s) instead of --low and --high-from")
     parser.add_argument("--figure", type=Path, default=None,
                         help="also draw the optimum's flights to the first level beside both modes' (seed 0) into this PNG")
     parser.add_argument("--out", type=Path, default=HERE / "results_oracle.json")
     parser.add_argument("--figure-only", action="store_true", help="draw --figure from the rows already in --out")
     args = parser.parse_args(argv)
     scenario = load_scenario(SCENARIOS / f"{args.scenario}.toml")
+    if args.teams is not None and not all(1 <= t <= len(scenario.teams) for t in args.teams):
+        parser.error(f"--teams: {args.scenario} has teams 1..{len(scenario.teams)}")
+    if args.between is not None and not 0 < args.between[0] < args.between[1]:
+        parser.error("--between LOW_S HIGH_S needs 0 < LOW_S < HIGH_S")
     if args.figure_only:
         if args.figure is None:
             parser.error("--figure-only needs --figure")
@@ -126,14 +134,17 @@ def run_rows(args, scenario, runs, rows, t_start) -> None:
 
     print("| team | A_1sigma (m^2) | myopic (s) | horizon (s) | open-loop optimum (s) | horizon's gain | optimum's gain |")
     print("|---|---|---|---|---|---|---|")
-    for i in range(len(scenario.teams)):
+    teams = range(len(scenario.teams)) if args.teams is None else [t - 1 for t in args.teams]
+    for i in teams:
         for level in args.levels:
             tm, th = (lookahead_time(runs, args.scenario, mode, i, level) for mode in ("myopic", "horizon"))
             high = {"myopic": tm, "horizon": th}[args.high_from]
             high = int(high) if high is not None else 2000
+            low = int(args.low * (tm or high))
+            if args.between is not None:
+                low, high = args.between
             t0 = time.perf_counter()
-            t_opt, seen = earliest_time(scenario, i, level, low=int(args.low * (tm or high)), high=high, block=args.block,
-                                         spreads_deg=tuple(args.spreads))
+            t_opt, seen = earliest_time(scenario, i, level, low=low, high=high, block=args.block, spreads_deg=tuple(args.spreads))
             gain = lambda t: None if t is None or tm is None else round(100.0 * (tm - t) / tm, 2)  # noqa: E731
             rows.append({"team": i + 1, "level_m2": level, "myopic_s": tm, "horizon_s": th, "optimum_s": t_opt,
                          "horizon_gain_pct": gain(th), "optimum_gain_pct": gain(t_opt),

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -258,3 +259,30 @@ def test_moving_flies_the_commanded_displacement_from_the_true_position():
     stages.move(loop, step, faults)
     np.testing.assert_allclose(loop.positions, truth + [[30.0, 0.0], [0.0, 30.0], [0.0, -30.0]])
     np.testing.assert_array_equal(loop.headings, [0.0, 1.5, -1.5])
+
+
+@pytest.mark.parametrize("kinds", [("SC", "SC", "SC"), ("SC", "SC", "AOA"), ("TDOA", "TDOA", "AOA"), ("AOA",), ("TDOA", "TDOA", "SC", "AOA")])
+def test_the_measurement_kernel_gives_the_models_numbers_bit_for_bit(kinds):
+    """One buffered call for values, covariance and hybrid FIM equals the models' plain calls exactly; each thread has its own."""
+    import threading
+
+    from models.fim import build_fim
+    from models.measure import build_measurement_model
+
+    rng = np.random.default_rng(len(kinds))
+    noise = PAPER_NOISE.as_vector()
+    kernel = stages._measure_kernel(kinds)
+    for _ in range(5):
+        P, s = rng.uniform(-2e4, 2e4, (len(kinds), 2)), rng.uniform(-1e3, 1e3, 2)
+        values, cov, fim = kernel(P, s, noise)
+        v0, c0, _ = build_measurement_model(kinds)(P, s, noise)
+        m = np.asarray(v0).size
+        np.testing.assert_array_equal(values, np.asarray(v0).ravel())
+        np.testing.assert_array_equal(cov.reshape(m, m), ca.densify(c0).full())
+        np.testing.assert_array_equal(fim, np.asarray(build_fim(kinds)(P, s, noise)))
+    assert stages._measure_kernel(kinds) is kernel  # kept for the thread
+    other = []
+    worker = threading.Thread(target=lambda: other.append(stages._measure_kernel(kinds)))
+    worker.start()
+    worker.join()
+    assert other[0] is not kernel  # a kernel's buffers are never shared between threads

@@ -22,9 +22,11 @@ horizon NLP for good.
 
 What it gains and costs (``benchmarks/bench_lookahead.py --variants guide``; README, *Where
 look-ahead matters*, and docs/horizon.md, *The mission guide*): on ``lookahead_bunched`` and
-Fig. 1a, seeds 0 and 1, it is no later than the myopic step at 1e-3 and 1e-4 m^2 on 7 of 8
-team-runs (the horizon alone: 6), the bunched column 13-15 % sooner at 1e-4; but the final
-``A_1sigma`` is the larger on 5 of 8 and its solves take seconds, so it is off by default.
+Fig. 1a, seeds 0 and 1, it is no later than the myopic step at 1e-3 and 1e-4 m^2 on all 8
+team-runs (the horizon alone: 6), the bunched column 16 % sooner at 1e-4; but the final
+``A_1sigma`` is the larger than the horizon's on 6 of 8 and its solves take seconds, so it is
+off by default. IPOPT runs with the adaptive barrier update (:data:`GUIDE_IPOPT`): with the
+monotone one the first solve from the fan stalled at the iteration limit.
 The guide knows no no-fly zone, operating area or hard threat circle, so a scenario with any
 of them is refused.
 """
@@ -67,7 +69,9 @@ POSITION_UNIT_M = 1000.0
 """m: the unit of the guide NLP's position variables."""
 USABLE = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded")
 """IPOPT statuses whose point the guide flies (the last, its last iterate); after any other it keeps its start."""
-GUIDE_IPOPT = {"print_level": 0, "max_iter": 300, "tol": 1e-6, "sb": "yes", "mumps_pivot_order": 0}
+GUIDE_IPOPT = {"print_level": 0, "max_iter": 300, "tol": 1e-6, "sb": "yes", "mumps_pivot_order": 0, "mu_strategy": "adaptive"}
+"""The guide's IPOPT options: AMD ordering (as the horizon NLP's) and the adaptive barrier update, with which the first
+solve of the bunched column converges (docs/horizon.md, *The mission guide*)."""
 
 
 @lru_cache(maxsize=8)

@@ -329,6 +329,8 @@ def test_compiled_functions_per_combination_are_bounded():
     from models._checks import COMPILED_CACHE_SIZE
     from models.fim import build_fim
     from models.measure import build_measurement_model
+    from planner import _kernel
+    from planner.closed_loop import stages
     from planner.estimation import kernels
 
     combos = list(itertools.islice(itertools.product(("AOA", "TDOA", "SC"), repeat=4), COMPILED_CACHE_SIZE + 8))
@@ -336,9 +338,11 @@ def test_compiled_functions_per_combination_are_bounded():
         build_fim(combo)
         build_measurement_model(combo)
         kernels._single_kernels(combo)
+        stages._measure_kernel(combo)
     assert build_fim.cache_info().currsize <= COMPILED_CACHE_SIZE == build_fim.cache_info().maxsize
     assert build_measurement_model.cache_info().currsize <= COMPILED_CACHE_SIZE
     assert kernels._build_taylor_terms.cache_info().currsize <= COMPILED_CACHE_SIZE
-    assert len(kernels._THREAD.kernels) <= COMPILED_CACHE_SIZE
+    assert {name: len(kept) for name, kept in _kernel._THREAD.caches.items()} == {"mle": COMPILED_CACHE_SIZE, "measure": COMPILED_CACHE_SIZE}
+    assert combos[0] not in _kernel._THREAD.caches["measure"] and combos[-1] in _kernel._THREAD.caches["measure"]  # oldest out
     # an evicted combination is simply built again
     assert build_fim(combos[0]).name() == "hybrid_fim"

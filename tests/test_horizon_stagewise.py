@@ -529,7 +529,16 @@ def test_every_fatrop_solve_takes_the_proximal_weight(fig1a_state):
     assert seen == [2e-3, 2e-3] and plan.warm_started and not plan.fallback  # the cold start (fatrop here) and the warm one
 
 
-def test_a_cold_plan_that_fatrop_never_returns_from_is_solved():
+@pytest.fixture(scope="module")
+def fig1a_at_1200(tmp_path_factory):
+    """The state of fig1a's myopic run (seed 0) at step 1200, saved for the child processes below."""
+    r = simulate(load("fig1a_sc_sc.toml"), steps=1200, seed=0)
+    path = tmp_path_factory.mktemp("fig1a") / "state_1200.npz"
+    np.savez(path, positions=r.positions[1200], headings=r.headings[1200], estimates=r.estimates[1200])
+    return path
+
+
+def test_a_cold_plan_that_fatrop_never_returns_from_is_solved(fig1a_at_1200):
     """fatrop 1.1.8 cold from the myopic rollout at step 1200 of fig1a (seed 0, prior 1e-6 I)
     stays in its inertia correction without end; the default cold start (IPOPT) plans there.
     In a child process, so that a regression fails on the time limit instead of hanging."""
@@ -540,13 +549,12 @@ def test_a_cold_plan_that_fatrop_never_returns_from_is_solved():
 
     code = f"""
 import numpy as np
-from planner import RecedingHorizonPlanner, load_scenario, simulate
+from planner import RecedingHorizonPlanner, load_scenario
 scenario = load_scenario({str(SCENARIOS / "fig1a_sc_sc.toml")!r})
-r = simulate(scenario, steps=1200, seed=0)
-k = 1200
+r = np.load({str(fig1a_at_1200)!r})
 planner = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options={{"max_wall_time": 5.0}})  # 0.14 s here: room for a slow machine
 sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
-plan = planner.plan(r.positions[k], r.headings[k], r.estimates[k], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
+plan = planner.plan(r["positions"], r["headings"], r["estimates"], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
 print(plan.success, plan.solver, plan.fallback)
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -560,7 +568,7 @@ print(plan.success, plan.solver, plan.fallback)
     assert done.stdout.split() == ["True", "ipopt", "False"]
 
 
-def test_the_watchdog_gives_up_the_solve_fatrop_never_returns_from():
+def test_the_watchdog_gives_up_the_solve_fatrop_never_returns_from(fig1a_at_1200):
     """``solve_timeout=2``: the same cold fatrop solve (``cold_start="fatrop"``, ``proximal=0``, which never returned
     within 60 s) is given up after 2 s, its child process restarted, and the rescue's IPOPT plans."""
     import subprocess
@@ -571,15 +579,14 @@ def test_the_watchdog_gives_up_the_solve_fatrop_never_returns_from():
     code = f"""
 import time
 import numpy as np
-from planner import RecedingHorizonPlanner, load_scenario, simulate
+from planner import RecedingHorizonPlanner, load_scenario
 scenario = load_scenario({str(SCENARIOS / "fig1a_sc_sc.toml")!r})
-r = simulate(scenario, steps=1200, seed=0)
-k = 1200
+r = np.load({str(fig1a_at_1200)!r})
 planner = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options={{"max_wall_time": 5.0}}, cold_start="fatrop", proximal=0.0,
                                  solve_timeout=2.0)
 sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
 t0 = time.perf_counter()
-plan = planner.plan(r.positions[k], r.headings[k], r.estimates[k], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
+plan = planner.plan(r["positions"], r["headings"], r["estimates"], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
 took = time.perf_counter() - t0
 watchdogs = [p.watchdog for p in planner.team_planners()] if planner.planned_apart else [planner.watchdog]
 print(plan.success, plan.solver, plan.fallback, sum(w.timeouts for w in watchdogs), took < 60)

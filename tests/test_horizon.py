@@ -45,7 +45,7 @@ def test_constraints_hold_on_every_executed_step(horizon_run):
     assert d.min() >= planner.min_separation * (1 - 1e-4)
     # Two teams crossing near their keep-out circles: the plan is flown on nearly every step.
     assert (~r.fallback).mean() >= 0.95
-    last = [re.split(r"; (?:ipopt|relaxed): ", s)[-1] for s in r.solver_status[~r.fallback]]  # the solve whose plan was flown
+    last = [re.split(r"; (?:ipopt|relaxed|fatrop): ", s)[-1] for s in r.solver_status[~r.fallback]]  # the solve whose plan was flown
     flown = {s.replace(" (start kept)", "").replace(" (feasible, accepted)", "") for s in last}
     assert flown <= {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Success", "StopAtAcceptablePoint", "MaxIterExceeded", "LineSearchFailed"}
 

@@ -233,22 +233,22 @@ def _write_run_outputs(result, out: Path, *, animate: bool, frames: int, quiet: 
     from .. import plotting
 
     dynamic = result.scenario is not None and any(team.is_dynamic for team in result.scenario.teams)
-    drawn = figures
-    figures = [("trajectories.png", plotting.plot_trajectories), ("metrics.png", plotting.plot_metrics)]
-    if result.scenario is not None:
-        figures.append(("safety.png", plotting.plot_safety))
-    if dynamic:
-        figures.append(("allocation.png", plotting.plot_allocation))
-    if not drawn:
-        figures, animate = [], False
+    plots = []
+    if figures:
+        plots = [("trajectories.png", plotting.plot_trajectories), ("metrics.png", plotting.plot_metrics)]
+        if result.scenario is not None:
+            plots.append(("safety.png", plotting.plot_safety))
+        if dynamic:
+            plots.append(("allocation.png", plotting.plot_allocation))
+    animate = animate and figures
     writes = {"result.npz", "result.json", "trajectories.gif"} if animate else {"result.npz", "result.json"}
-    writes |= {name for name, _ in figures}
+    writes |= {name for name, _ in plots}
     _remove_earlier_outputs(out, writes)
     written = [out / "result.npz", out / "result.json"]
-    with _phases(1 + len(figures) + animate, f"writing {out}", quiet) as begin:
+    with _phases(1 + len(plots) + animate, f"writing {out}", quiet) as begin:
         begin("result.npz, result.json")
         result.save(out)
-        for name, plot in figures:
+        for name, plot in plots:
             begin(name)
             written.append(_save(plot(result), out / name))
         if animate:

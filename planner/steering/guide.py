@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from models.fim import masked_fim_sx, sensor_masks
+from models.noise import NOISE_SIZE
 
 from .horizon_split import merged
 from .kinematics import unit, wrap_angle
@@ -87,7 +88,7 @@ def block_function(sensors: tuple, block: int, sample: int = 1, n_threats: int =
     """
     K = len(sensors)
     z, u = ca.SX.sym("z", 3 * K), ca.SX.sym("u", K)
-    s, noise, step = ca.SX.sym("s", 2), ca.SX.sym("noise", 5), ca.SX.sym("step")
+    s, noise, step = ca.SX.sym("s", 2), ca.SX.sym("noise", NOISE_SIZE), ca.SX.sym("step")
     threats = ca.SX.sym("threats", n_threats, 3)
     masks = ca.DM(sensor_masks(sensors))
     psi = [z[3 * j] for j in range(K)]

@@ -84,6 +84,17 @@ class Measurement:
         object.__setattr__(self, "sensors", kinds)
         object.__setattr__(self, "values", _readonly(values))
 
+    @classmethod
+    def _checked(cls, uav_positions: np.ndarray, sensors: tuple[str, ...], values: np.ndarray) -> "Measurement":
+        """A measurement from inputs the caller has already checked: finite ``(K, 2)`` float positions, a
+        tuple of kinds that measure, finite values of their shape (the closed loop's own, at every step).
+        The same object as the constructor's, without its checks."""
+        out = object.__new__(cls)
+        object.__setattr__(out, "uav_positions", _readonly(uav_positions))
+        object.__setattr__(out, "sensors", sensors)
+        object.__setattr__(out, "values", _readonly(values))
+        return out
+
     @property
     def kinds(self) -> tuple[str, ...]:
         """The sensor kind of each entry of :attr:`values`."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -167,11 +168,19 @@ def measure(
         hit = np.flatnonzero(members == u)
         if hit.size:
             z = z + outlier_offset(eff_kinds, P_eff, team.emitter, noise_vec, int(hit[0]), sigmas)
-    mask = np.array([kd in ANGLE_KINDS for kd in value_kinds(eff_kinds)])
+    mask = _angle_mask(eff_kinds)
     z[mask] = wrap_angle(z[mask])
-    if not np.all(np.isfinite(z)):
+    if not np.isfinite(z).all():
         return None
-    return Observation(Measurement(P_eff_seen, eff_kinds, z), members, fim)
+    # Positions of the scenario's checked state, kinds that measure (above), finite values of their shape.
+    return Observation(Measurement._checked(P_eff_seen, eff_kinds, z), members, fim)
+
+
+@lru_cache(maxsize=256)
+def _angle_mask(kinds: tuple[str, ...]) -> np.ndarray:
+    mask = np.array([kd in ANGLE_KINDS for kd in value_kinds(kinds)])
+    mask.setflags(write=False)
+    return mask
 
 
 # --------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from models.noise import NoiseModel
 
 from .estimate import EmitterEstimate, _check_int, _check_loss, _check_noise
 from .kernels import _build_taylor_terms, _single_kernels
-from .solver import _flat_positions, _Group, _is_regular, _make_exact_evaluator, _Normal, _run
+from .solver import _finite, _flat_positions, _Group, _is_regular, _make_exact_evaluator, _Normal, _run
 from .taylor import _TaylorSummary
 
 logger = logging.getLogger(__name__)
@@ -239,7 +239,7 @@ class HybridMLE:
 
         def evaluate(s: np.ndarray) -> _Normal | None:
             out = summary.normal(s)
-            if not (math.isfinite(out.cost) and np.all(np.isfinite(out.b)) and np.all(np.isfinite(out.F))):
+            if not (math.isfinite(out.cost) and _finite(out.b) and _finite(out.F)):
                 return None
             return out
 
@@ -253,7 +253,7 @@ class HybridMLE:
         summary = self._summary
         if np.array_equal(s, summary.point):
             return True
-        if not self._within_reach(s) or not np.all(np.isfinite(covariance)):
+        if not self._within_reach(s) or not _finite(covariance):
             return False
         error = 2.0 * float(np.hypot(*(covariance @ summary.gradient_error(s))))
         return error <= self.rtol * math.sqrt(max(covariance[0, 0] + covariance[1, 1], 0.0))

@@ -113,12 +113,19 @@ def _fim_from(terms: np.ndarray) -> np.ndarray:
     return np.array([[terms[0], terms[1]], [terms[1], terms[2]]])
 
 
+def _finite(a: np.ndarray) -> bool:
+    """Whether every entry of a small array is finite (``np.all(np.isfinite(a))``, without numpy's per-call overhead)."""
+    return all(map(math.isfinite, a.ravel().tolist()))
+
+
 def _is_regular(F: np.ndarray) -> bool:
-    if not np.all(np.isfinite(F)):
+    # Python floats: the same IEEE double arithmetic as numpy's scalars, a tenth of the time.
+    f00, f01, f10, f11 = F.ravel().tolist()
+    if not (math.isfinite(f00) and math.isfinite(f01) and math.isfinite(f10) and math.isfinite(f11)):
         return False
-    tr = F[0, 0] + F[1, 1]
-    det = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-    return bool(tr > 0 and det > SINGULAR_RATIO * tr * tr)
+    tr = f00 + f11
+    det = f00 * f11 - f01 * f10
+    return tr > 0 and det > SINGULAR_RATIO * tr * tr
 
 
 def _covariance_of(F: np.ndarray | None) -> np.ndarray:
@@ -164,7 +171,7 @@ def _gauss_newton(evaluate: Callable[[np.ndarray], _Normal | None], s0: np.ndarr
         if not _is_regular(F):
             return _Solve(s, cur, False, it, "singular Fisher information: the measurements do not fix the emitter")
         step = np.linalg.solve(F, b)
-        if not np.all(np.isfinite(step)):
+        if not _finite(step):
             return _Solve(s, cur, False, it, "non-finite Gauss-Newton step")
         mahal = math.sqrt(max(float(step @ F @ step), 0.0))
         step_norm = float(np.hypot(*step))
@@ -194,7 +201,7 @@ def _gauss_newton(evaluate: Callable[[np.ndarray], _Normal | None], s0: np.ndarr
 
 def _finish(res: _Solve, s0: np.ndarray, eval0: _Normal | None) -> EmitterEstimate:
     """Turn a solve into an estimate; a failure returns the initial guess, never NaN."""
-    if res.success and res.normal is not None and np.all(np.isfinite(res.position)) and _is_regular(res.normal.F):
+    if res.success and res.normal is not None and _finite(res.position) and _is_regular(res.normal.F):
         return EmitterEstimate(res.position, _covariance_of(res.normal.F), True, res.iterations, res.normal.cost, res.message)
     message = res.message if not res.success else "singular Fisher information at the estimate"
     F0 = eval0.F if eval0 is not None else None

@@ -12,6 +12,15 @@ from .solver import _fim_from, _Normal
 _TAYLOR = _taylor_indices(TAYLOR_ORDER + 1)
 _N_DERIV = len(_TAYLOR)
 
+# Constants of _TaylorSummary._matrices and _powers, for orders a, b = 0 .. TAYLOR_ORDER + 1.
+_EXPONENTS = np.arange(TAYLOR_ORDER + 2)
+_FACTORIALS = np.array([math.factorial(i) for i in range(TAYLOR_ORDER + 2)], dtype=float)
+_INV_FACTORIALS = 1.0 / (_FACTORIALS[:, None] * _FACTORIALS[None, :])
+_ORDER_SUM = _EXPONENTS[:, None] + _EXPONENTS[None, :]
+_KEPT = _ORDER_SUM <= TAYLOR_ORDER  # the polynomial's terms
+_KEPT_SHIFTED = _ORDER_SUM + 1 <= TAYLOR_ORDER  # its gradient's
+_NEXT_SHIFTED = _ORDER_SUM + 1 == TAYLOR_ORDER + 1  # the gradient's next order (the truncation error)
+
 
 class _TaylorSummary:
     """Measurement records folded into a Taylor polynomial of their cost about ``point``.
@@ -48,40 +57,34 @@ class _TaylorSummary:
     def _matrices(self) -> tuple[np.ndarray, ...]:
         """Coefficient matrices ``M`` with ``value = X @ M @ Y``, ``X = [1, dx, dx^2, ...]``."""
         if self._scaled is None:
-            n = TAYLOR_ORDER + 2
-            a = np.arange(n)[:, None]
-            b = np.arange(n)[None, :]
-            fact = np.array([math.factorial(i) for i in range(n)], dtype=float)
-            inv = 1.0 / (fact[:, None] * fact[None, :])
             C = self.coeffs
             shift_x = np.zeros_like(C)
             shift_x[:-1, :] = C[1:, :]  # shift_x[a, b] = C[a+1, b]
             shift_y = np.zeros_like(C)
             shift_y[:, :-1] = C[:, 1:]
-            order = TAYLOR_ORDER
+            sx, sy = shift_x * _INV_FACTORIALS, shift_y * _INV_FACTORIALS
             self._scaled = (
-                np.where(a + b <= order, C * inv, 0.0),
-                np.where(a + b + 1 <= order, shift_x * inv, 0.0),
-                np.where(a + b + 1 <= order, shift_y * inv, 0.0),
-                np.where(a + b + 1 == order + 1, shift_x * inv, 0.0),
-                np.where(a + b + 1 == order + 1, shift_y * inv, 0.0),
+                np.where(_KEPT, C * _INV_FACTORIALS, 0.0),
+                np.where(_KEPT_SHIFTED, sx, 0.0),
+                np.where(_KEPT_SHIFTED, sy, 0.0),
+                np.where(_NEXT_SHIFTED, sx, 0.0),
+                np.where(_NEXT_SHIFTED, sy, 0.0),
             )
         return self._scaled
 
     @staticmethod
     def _powers(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        n = TAYLOR_ORDER + 2
         # A trial point absurdly far from the expansion point (scenarios at the loader's
         # limits) overflows to inf / NaN: the callers check finiteness and reject it.
         with np.errstate(over="ignore", invalid="ignore"):
-            return np.power(delta[0], np.arange(n)), np.power(delta[1], np.arange(n))
+            return np.power(delta[0], _EXPONENTS), np.power(delta[1], _EXPONENTS)
 
     def normal(self, s: np.ndarray) -> _Normal:
         """Cost and normal equations of the summarised records at ``s``."""
         d = s - self.point
-        X, Y = self._powers(d)
         cost_m, gx_m, gy_m, _, _ = self._matrices()
         with np.errstate(over="ignore", invalid="ignore"):  # see _powers
+            X, Y = np.power(d[0], _EXPONENTS), np.power(d[1], _EXPONENTS)
             grad = np.array([X @ gx_m @ Y, X @ gy_m @ Y])
             return _Normal(float(X @ cost_m @ Y), -0.5 * grad, _fim_from(self.fim + self.dfim @ d))
 

@@ -105,16 +105,27 @@ def bad_scenarios(tmp_path):
     return paths
 
 
-def test_bad_scenario_is_one_clear_line_exit_2(bad_scenarios, tmp_path):
+def test_bad_scenario_is_one_clear_line_exit_2(bad_scenarios, tmp_path, capsys):
+    from planner.cli import main
+
+    # `run` in this process (the same code path as the command's), one file at a time ...
     for path, field in bad_scenarios.items():
-        for command in (("run", path, "--steps", "3", "--out", tmp_path / "x"), ("validate", path)):
-            proc = uavplan(*command)
-            assert proc.returncode == 2, (command, proc.stderr)
-            lines = proc.stderr.strip().splitlines()
-            assert len(lines) == 1, proc.stderr
-            assert "Traceback" not in proc.stderr
-            assert str(path) in lines[0] and field in lines[0], lines[0]
+        assert main(["run", str(path), "--steps", "3", "--out", str(tmp_path / "x")]) == 2, path
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1, lines
+        assert str(path) in lines[0] and field in lines[0], lines[0]
     assert not (tmp_path / "x").exists()
+    # ... `validate` of them all in one real process: a line each, the exit code 2, no traceback ...
+    proc = uavplan("validate", *bad_scenarios)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == len(bad_scenarios) and "Traceback" not in proc.stderr, proc.stderr
+    for line, (path, field) in zip(lines, bad_scenarios.items()):
+        assert str(path) in line and field in line, line
+    # ... and `run` in real processes: the deepest file (the parser's recursion) and a missing one.
+    deep = next(p for p in bad_scenarios if p.name == "deep.toml")
+    proc = uavplan("run", deep, "--steps", "3", "--out", tmp_path / "x")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "too deeply" in proc.stderr, proc.stderr
     proc = uavplan("run", tmp_path / "missing.toml")
     assert proc.returncode == 2 and "missing.toml" in proc.stderr and "Traceback" not in proc.stderr
 

@@ -205,3 +205,17 @@ def test_measurement_rejects_bad_values():
         Measurement(P, ("AOA", "AOA"), [0.1, np.nan])
     with pytest.raises(ValueError, match="single TDOA"):
         Measurement(P, ("AOA", "TDOA"), [0.1])
+
+
+def test_the_closed_loops_unchecked_record_is_the_constructors():
+    """``Measurement._checked`` (the closed loop's, for inputs it has checked) builds the same record, copied and read-only."""
+    P = np.array([[1e3, 0.0], [0.0, 2e3], [-1.5e3, 4e2]])
+    z = np.array([0.3, -0.2, 12.5])
+    kinds = ("AOA", "TDOA", "TDOA")
+    made, fast = Measurement(P, kinds, z[: 2]), Measurement._checked(P, kinds, z[:2])
+    assert type(fast) is Measurement and fast.sensors == made.sensors and fast.kinds == made.kinds
+    for a, b in ((fast.uav_positions, made.uav_positions), (fast.values, made.values)):
+        assert a.dtype == b.dtype == float and a.shape == b.shape and not a.flags.writeable
+        np.testing.assert_array_equal(a, b)
+    P[0, 0], z[0] = 7.0, 7.0  # the caller's arrays are copied, not kept
+    assert fast.uav_positions[0, 0] == 1e3 and fast.values[0] == 0.3

@@ -1,7 +1,8 @@
 """The paper's Fig. 1 claims: the geometry the teams settle into on the hard circle, the threats.
 
-Runs of 4000 steps (about 8 s each): the UAVs reach their hard radius after 1150-2010 s and
-settle within a few hundred more; everything is measured over the last quarter (k >= 3000).
+Runs of 4000 steps (21-23 s each on 2026-12-24, on a slow host with another job on its
+second core): the UAVs reach their hard radius after 1150-2010 s and settle within a few
+hundred more; everything is measured over the last quarter (k >= 3000).
 Measured with seeds 0-3 (``examples/paper_geometry.py`` and the README, "Final geometries"):
 
 - the gaps between the UAVs' mean bearings (``mean_angular_separations``) are within

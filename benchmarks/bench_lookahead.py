@@ -25,8 +25,8 @@ Usage::
 Variants (:data:`VARIANTS`): ``today`` the default planner, ``time_left`` its terminal
 weighted by the time left (``time_left-wd`` the same with every fatrop solve under a 2 s
 watchdog, ``solve_timeout=2``: one of its warm solves on ``lookahead_bunched`` never returns), ``prox0`` without the proximal term of the warm solves,
-``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``, ``terminal80`` / ``terminal0`` / ``terminal480`` / ``terminal960`` the final node
-counting 80 / no / 480 / 960 measurements instead of 240, ``joint`` one NLP for every team (``split_teams=False``), ``ipopt-adaptive`` IPOPT's cold starts and
+``cvt1e-6`` solved to fatrop's ``constr_viol_tol = 1e-6``, ``terminal80`` / ``terminal0`` / ``terminal360`` / ``terminal480`` / ``terminal960`` the final node
+counting 80 / no / 360 / 480 / 960 measurements instead of 240, ``joint`` one NLP for every team (``split_teams=False``), ``ipopt-adaptive`` IPOPT's cold starts and
 rescues with ``mu_strategy = "adaptive"``, ``alloc-current`` a dynamic team's terminal measurements of the step's
 allocation (``terminal_allocation="current"``, the planner before 2026-12-20) instead of eq. (21)'s at the final node,
 ``alloc-nodes`` every node's measurements of eq. (21)'s allocation at the previous plan's nodes too (``"nodes"``),
@@ -74,6 +74,7 @@ VARIANTS = {
     "cvt1e-6": {"solver_options": {"constr_viol_tol": 1e-6}},
     "terminal80": {"terminal_steps": 80},
     "terminal0": {"terminal_steps": 0},
+    "terminal360": {"terminal_steps": 360},
     "terminal480": {"terminal_steps": 480},
     "terminal960": {"terminal_steps": 960},
     "joint": {"split_teams": False},

@@ -541,7 +541,9 @@ def fig1a_at_1200(tmp_path_factory):
 def test_a_cold_plan_that_fatrop_never_returns_from_is_solved(fig1a_at_1200):
     """fatrop 1.1.8 cold from the myopic rollout at step 1200 of fig1a (seed 0, prior 1e-6 I)
     stays in its inertia correction without end; the default cold start (IPOPT) plans there.
-    In a child process, so that a regression fails on the time limit instead of hanging."""
+    In a child process, so that a regression fails on the time limit instead of hanging.
+    The state was found with the final node counting 240 measurements (the default then), and
+    the NLP is built so here: with 360, today's default, the solves from it go otherwise."""
     import subprocess
     import sys
 
@@ -552,7 +554,7 @@ import numpy as np
 from planner import RecedingHorizonPlanner, load_scenario
 scenario = load_scenario({str(SCENARIOS / "fig1a_sc_sc.toml")!r})
 r = np.load({str(fig1a_at_1200)!r})
-planner = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options={{"max_wall_time": 5.0}})  # 0.14 s here: room for a slow machine
+planner = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options={{"max_wall_time": 5.0}}, terminal_steps=240.0)  # 0.14 s here: room for a slow machine
 sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
 plan = planner.plan(r["positions"], r["headings"], r["estimates"], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))
 print(plan.success, plan.solver, plan.fallback)
@@ -583,7 +585,7 @@ from planner import RecedingHorizonPlanner, load_scenario
 scenario = load_scenario({str(SCENARIOS / "fig1a_sc_sc.toml")!r})
 r = np.load({str(fig1a_at_1200)!r})
 planner = RecedingHorizonPlanner(scenario, horizon=20, ipopt_options={{"max_wall_time": 5.0}}, cold_start="fatrop", proximal=0.0,
-                                 solve_timeout=2.0)
+                                 solve_timeout=2.0, terminal_steps=240.0)
 sensors = tuple(kk for t in scenario.teams for kk in t.sensors)
 t0 = time.perf_counter()
 plan = planner.plan(r["positions"], r["headings"], r["estimates"], sensors, fim_prior=np.stack([np.eye(2) * 1e-6] * 2))

@@ -114,18 +114,18 @@ def test_time_left_objective_of_both_forms_against_an_independent_computation(fi
     assert got_stage == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
-def test_fixed_terminal_is_three_spans_and_ignores_steps_left(fig1e_state):
+def test_fixed_terminal_is_four_and_a_half_spans_and_ignores_steps_left(fig1e_state):
     scenario, state = fig1e_state
     planner = RecedingHorizonPlanner(scenario, horizon=20, solver="ipopt", constraint_set="all")
     P, H, S, ts, priors = check_plan_inputs(planner.layout, *state)
     planner._team_sensors_now = ts
-    assert planner.terminal_count() == planner.terminal_count(5) == 3 * planner.span == 240
+    assert planner.terminal_count() == planner.terminal_count(5) == 4.5 * planner.span == 360
     p = planner._parameters(P, H, S, priors)
     np.testing.assert_array_equal(p, planner._parameters(P, H, S, priors, steps_left=5))
     rollout = planner._rollout(P, H, S, ts)
     psi, pos = node_states(planner.blocks, scenario.step_length, P, H, rollout)
     prob = planner.problem(ts)
-    want = expected_objective(scenario, planner, P, S, priors, pos, 240)
+    want = expected_objective(scenario, planner, P, S, priors, pos, 360)
     assert float(prob.objective(pack(prob, psi, pos, p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
     assert RecedingHorizonPlanner(scenario, horizon=4, terminal_steps=7.0).terminal_count(1000) == 7.0
 
@@ -152,10 +152,10 @@ def test_a_dynamic_teams_kinds_node_by_node_in_both_forms_against_an_independent
     terminal = (("TDOA", "AOA", "TDOA"), ts[1])
     rollout = lifted._rollout(P, H, S, ts)
     psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
-    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, nodes, terminal, criterion)
-    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, criterion=criterion), rel=1e-3)  # the kinds matter
+    want = expected_objective(scenario, lifted, P, S, priors, pos, 360, ts, nodes, terminal, criterion)
+    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 360, ts, criterion=criterion), rel=1e-3)  # the kinds matter
     other_criterion = {"sum": "steps", "steps": "sum"}[criterion]
-    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 240, ts, nodes, terminal, other_criterion), rel=1e-3)
+    assert want != pytest.approx(expected_objective(scenario, lifted, P, S, priors, pos, 360, ts, nodes, terminal, other_criterion), rel=1e-3)
     for planner in (lifted, stage):
         planner._team_sensors_now = ts
         planner._masks_now = _masks([a + b for a, b in nodes + [terminal]])
@@ -258,7 +258,7 @@ def test_steps_criterion_of_fixed_teams_and_its_checks(fig1e_state):
     p = lifted._parameters(P, H, S, priors)
     rollout = lifted._rollout(P, H, S, ts)
     psi, pos = node_states(lifted.blocks, scenario.step_length, P, H, rollout)
-    want = expected_objective(scenario, lifted, P, S, priors, pos, 240, criterion="steps")
+    want = expected_objective(scenario, lifted, P, S, priors, pos, 360, criterion="steps")
     prob = lifted.problem(ts)
     assert float(prob.objective(pack(prob, psi, pos, p), p)) == pytest.approx(want, rel=1e-9, abs=1e-9)
     nlp = stage.problem(ts)

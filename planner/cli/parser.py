@@ -212,7 +212,7 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
                         help="the horizon NLP's information term: log det of all the information the plan gathers (sum), or the "
                              "mean of each planned step's own log det (steps; instantaneous scenarios only) (default: sum)")
     parser.add_argument("--terminal", choices=("fixed", "time_left"), default="fixed",
-                        help="what the horizon's final node counts for the rest of the mission: three spans of measurements, "
+                        help="what the horizon's final node counts for the rest of the mission: 4.5 spans of measurements, "
                              "or the steps the run has left after the span (default: fixed)")
     parser.add_argument(
         "--gradient",

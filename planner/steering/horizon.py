@@ -20,8 +20,8 @@ back to the certified myopic step and says so.
 
 What the objective's terms stand for: the information gathered so far, plus every planned
 measurement with the allocation in force, plus ``M`` measurements at the final node that stand
-for the mission after the horizon (``terminal="fixed"``: ``terminal_steps``, default three
-spans; ``terminal="time_left"``: ``max(steps_left - span, 0)``, what the rest of the mission
+for the mission after the horizon (``terminal="fixed"``: ``terminal_steps``, default 4.5
+spans, :data:`~planner.steering.horizon_settings.TERMINAL_SPANS`; ``terminal="time_left"``: ``max(steps_left - span, 0)``, what the rest of the mission
 will gather there, :meth:`RecedingHorizonPlanner.terminal_count`); then the range force of
 eq. (8) and the soft factors of eq. (19), averaged over the planned steps and weighted by
 ``w``, the planned share of the information (so that they keep the weight relative to log
@@ -157,7 +157,7 @@ class RecedingHorizonPlanner:
         plans every step).
     terminal_steps : float, optional
         Measurements counted at the final node for the mission beyond the horizon; default
-        three times the planned span. ``terminal="fixed"`` only.
+        4.5 times the planned span (360 at H = 20; :data:`~planner.steering.horizon_settings.TERMINAL_SPANS`). ``terminal="fixed"`` only.
     terminal : {"fixed", "time_left"}
         What the final node's measurements count: ``"fixed"``, ``terminal_steps``; or
         ``"time_left"``, the steps the mission has left after the horizon (``plan`` then needs
@@ -414,7 +414,7 @@ class RecedingHorizonPlanner:
     def terminal_count(self, steps_left=None) -> float:
         """Measurements the NLP counts at the final node (its terminal parameter ``M``).
 
-        ``terminal="fixed"``: ``terminal_steps`` (default three spans of the nodes in use).
+        ``terminal="fixed"``: ``terminal_steps`` (default 4.5 spans of the nodes in use).
         ``terminal="time_left"``: ``max(steps_left - span, 0)``, the measurements the mission
         takes after the planned span (``steps_left``: those it has left from the current
         state, ``steps - k`` at index ``k`` of a run of ``steps``).

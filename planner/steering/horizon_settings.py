@@ -24,6 +24,12 @@ COLD_STARTS = ("ipopt", "fatrop")
 DEFAULT_PROXIMAL = 1e-3
 """The proximal weight of fatrop's solves (``proximal``), per rad^2 of node turn."""
 
+TERMINAL_SPANS = 4.5
+"""``terminal="fixed"`` without ``terminal_steps``: the final node counts this many spans of measurements (360 at
+H = 20). 3 (240) reached 1e-4 m^2 on Fig. 1a's team 1 3-6 s after the myopic step; 4.5 reaches it 15-16 s before,
+with every other team of the shipped scenarios no later at either level (docs/horizon.md, *The terminal node's
+weight*); 6 (480) reached 1e-3 m^2 on ``dynamic12`` 2 s after the myopic step."""
+
 TERMINALS = ("fixed", "time_left")
 """What the horizon NLP's final node counts for the mission after the horizon (``terminal``)."""
 
@@ -56,7 +62,7 @@ class HorizonSettings:
     circle_horizon : int or None
     circle_distance : float, m
     terminal_steps : float
-        The fixed terminal count (three spans of ``blocks`` where not given).
+        The fixed terminal count (:data:`TERMINAL_SPANS` spans of ``blocks`` where not given).
     fixed_terminal : bool
         ``terminal_steps`` was given.
     cold_start : str
@@ -186,7 +192,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
             raise ValueError(f"circle_horizon must be a whole number in [1, horizon], got {circle_horizon!r}")
         circle_blocks = default_blocks(int(circle_horizon))
     distance = as_float("circle_distance", circle_distance, nonnegative=True)
-    fixed = 3.0 * int(sum(full)) if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
+    fixed = TERMINAL_SPANS * int(sum(full)) if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
     return HorizonSettings(
         horizon=int(horizon), solver=solver, jit=bool(jit), min_separation=separation, constraint_set=constraint_set, blocks=full,
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
@@ -199,11 +205,11 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
 def terminal_count(terminal: str, terminal_steps: float | None, span: int, steps_left=None) -> float:
     """The terminal parameter ``M`` of :meth:`~planner.steering.horizon.RecedingHorizonPlanner.terminal_count`.
 
-    ``terminal_steps`` None: three spans (``terminal="fixed"``); ``steps_left`` is checked
+    ``terminal_steps`` None: :data:`TERMINAL_SPANS` spans (``terminal="fixed"``); ``steps_left`` is checked
     (a whole number >= 0) where ``terminal="time_left"`` needs it.
     """
     if terminal == "fixed":
-        return terminal_steps if terminal_steps is not None else 3.0 * span
+        return terminal_steps if terminal_steps is not None else TERMINAL_SPANS * span
     if steps_left is None:
         raise ValueError("terminal='time_left' needs the steps left in the mission: plan(..., steps_left=N)")
     if isinstance(steps_left, bool) or not isinstance(steps_left, (int, np.integer)) or steps_left < 0:

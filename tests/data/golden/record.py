@@ -13,7 +13,8 @@ each team planned by its own NLP while the teams are far apart, ``split_teams``;
 ``fig2_dynamic_horizon`` alone for a dynamic team's terminal measurements of eq. (21)'s
 allocation at the final node, ``terminal_allocation="final"``, which leaves fixed teams as
 they were; and ``fig2_dynamic_horizon`` alone again when the step's allocation stopped
-taking the gathered information in instantaneous mode, as the myopic mode's never did):
+taking the gathered information in instantaneous mode, as the myopic mode's never did; and
+all of them when the final node's default count went from three spans, 240, to 4.5, 360):
 ``python tests/data/golden/record.py --horizon`` re-records them alone, ``--only NAME`` one run.
 """
 

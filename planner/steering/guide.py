@@ -23,9 +23,9 @@ horizon NLP for good.
 What it gains and costs (``benchmarks/bench_lookahead.py --variants guide``; README, *Where
 look-ahead matters*, and docs/horizon.md, *The mission guide*): on ``lookahead_bunched`` and
 Fig. 1a, seeds 0 and 1, it is no later than the myopic step at 1e-3 and 1e-4 m^2 on all 8
-team-runs (the horizon alone: 6), the bunched column 16 % sooner at 1e-4; but the final
-``A_1sigma`` is the larger than the horizon's on 6 of 8 and its solves take seconds, so it is
-off by default. IPOPT runs with the adaptive barrier update (:data:`GUIDE_IPOPT`): with the
+team-runs (the horizon alone: 8 since its final node counts 360 measurements, 6 with 240), the bunched column
+15-16 % sooner at 1e-4 (the horizon 10-11 %); but the final ``A_1sigma`` is the larger than the horizon's on 5 of 8
+and its solves take seconds, so it is off by default. IPOPT runs with the adaptive barrier update (:data:`GUIDE_IPOPT`): with the
 monotone one the first solve from the fan stalled at the iteration limit.
 The guide knows no no-fly zone, operating area or hard threat circle, so a scenario with any
 of them is refused.

@@ -252,8 +252,14 @@ class LiftedForm:
         stats = problem.solver.stats()
         status = str(stats.get("return_status", "unknown"))
         x = np.array(sol["x"]).ravel()
-        objective = -float(sol["f"])
-        feasible = _within(x, np.array(sol["g"]).ravel(), lbg, ubg)
+        # The lifted information entries, made exactly what the trajectory gathers (as `pack`
+        # makes them): they reach 1e10 with a weak prior, where IPOPT's point meets their
+        # equality rows only to round-off of that size (2e-5 at fig1a's step 1200, prior 1e-6 I),
+        # beyond the check below, which is then of the rows that constrain the flight.
+        x[-3 * problem.n_teams :] = np.array(problem.information(x, p)).ravel()
+        f, g = problem.evaluate(x, p)
+        objective = float(f)
+        feasible = _within(x, np.array(g).ravel(), lbg, ubg)
         f0, g0 = problem.evaluate(x0, p)
         initial_objective = float(f0)
         start_feasible = _within(x0, np.array(g0).ravel(), lbg, ubg)

@@ -319,8 +319,19 @@ def escape_rows(x, y, psi, sides, x0, y0, step, max_turn, *, pairs, min_sep, kee
     static obstacles, and every pair of committed circles keeps the lockstep bounds. These
     rows ask exactly that of node 1 with the sides ``sides`` (``+1`` left, ``-1`` right; a
     parameter, the sides the current state is committed to), so that a converged plan passes
-    certification. Also the step's midpoints keep the separation (with the slack a chord's
-    quadratic distance can lose between three samples).
+    certification. Also every pair keeps the separation over the step, both moving along their
+    chords as the safety layer takes them (:func:`~planner.steering.escape.chord_separation`):
+    with ``d0``, ``d1`` the pair's offsets now and at node 1 and ``s`` the separation, the
+    offset at time ``t`` of the step is ``(1 - t) d0 + t d1`` and its squared length
+    ``(1 - t)^2 |d0|^2 + t^2 |d1|^2 + 2 t (1 - t) d0 . d1``, at least ``s^2`` for every ``t``
+    in [0, 1] exactly where ``a = |d0|^2 - s^2 >= 0`` (the current state), ``b = |d1|^2 - s^2
+    >= 0`` (node 1's separation row) and ``d0 . d1 - s^2 + sqrt(a b) >= 0`` (the quadratic
+    form ``[[a, c], [c, b]]``, ``c = d0 . d1 - s^2``, copositive). The row asks the last with
+    the harmonic mean ``2 a b / (a + b)`` for ``sqrt(a b)``: no larger, so the row is
+    sufficient, smooth where ``a + b > 0``, and exact for a pair whose distance does not
+    change over the step (two UAVs in lockstep at the limit meet it, where the midpoint's
+    distance with a fixed slack of ``L^2 / 4`` did not: docs/horizon.md, *The terminal node's
+    weight*).
 
     All lengths in km; ``x, y, psi`` are node 1's positions and headings, ``x0, y0`` the
     current positions (parameters). Returns ``(expr, lo, hi)`` triples.
@@ -343,9 +354,10 @@ def escape_rows(x, y, psi, sides, x0, y0, step, max_turn, *, pairs, min_sep, kee
             dc = ca.sqrt(ca.sumsqr(centres[a] - centres[b]) + eps)
             da = ca.sqrt(ca.sumsqr(offsets[a] - offsets[b]) + eps)
             rows.append((dc - w * da - (1 - w) * 2 * R) / min_sep)
-            mx = (x0[a] + x[a] - x0[b] - x[b]) / 2
-            my = (y0[a] + y[a] - y0[b] - y[b]) / 2
-            mids.append((mx**2 + my**2) / (min_sep**2 + step**2 / 4))
+            d0x, d0y, d1x, d1y = x0[a] - x0[b], y0[a] - y0[b], x[a] - x[b], y[a] - y[b]
+            now = ca.fmax(d0x**2 + d0y**2 - min_sep**2, 0.0)  # a parameter: the current state keeps it
+            then = ca.fmax(d1x**2 + d1y**2 - min_sep**2, 0.0)  # node 1's separation row keeps it
+            mids.append((d0x * d1x + d0y * d1y + 2 * now * then / (now + then + eps)) / min_sep**2)  # >= 1
         out.append((ca.vertcat(*rows), 1.0, np.inf))
         out.append((ca.vertcat(*mids), 1.0, np.inf))
     if keep:

@@ -311,6 +311,17 @@ def geometry_rows(X, Y, inflation, symbols: list, counts: dict, nofly_smoothing:
     return out
 
 
+def chord_row(d0x, d0y, d1x, d1y, s, eps: float = 1e-9):
+    """``>= 1`` keeps a pair ``s`` apart over a step along its chords (see :func:`escape_rows`).
+
+    ``d0``, ``d1``: the pair's offset now and after the step (its distance at both ends at
+    least ``s``: the current state and node 1's separation row). CasADi expressions or floats.
+    """
+    now = ca.fmax(d0x**2 + d0y**2 - s**2, 0.0)
+    then = ca.fmax(d1x**2 + d1y**2 - s**2, 0.0)
+    return (d0x * d1x + d0y * d1y + 2 * now * then / (now + then + eps)) / s**2
+
+
 def escape_rows(x, y, psi, sides, x0, y0, step, max_turn, *, pairs, min_sep, keep, keep_centres, keep_radii, symbols, counts) -> list:
     """Rows that make the executed step certifiable: the state after it keeps its escape circles.
 
@@ -354,10 +365,7 @@ def escape_rows(x, y, psi, sides, x0, y0, step, max_turn, *, pairs, min_sep, kee
             dc = ca.sqrt(ca.sumsqr(centres[a] - centres[b]) + eps)
             da = ca.sqrt(ca.sumsqr(offsets[a] - offsets[b]) + eps)
             rows.append((dc - w * da - (1 - w) * 2 * R) / min_sep)
-            d0x, d0y, d1x, d1y = x0[a] - x0[b], y0[a] - y0[b], x[a] - x[b], y[a] - y[b]
-            now = ca.fmax(d0x**2 + d0y**2 - min_sep**2, 0.0)  # a parameter: the current state keeps it
-            then = ca.fmax(d1x**2 + d1y**2 - min_sep**2, 0.0)  # node 1's separation row keeps it
-            mids.append((d0x * d1x + d0y * d1y + 2 * now * then / (now + then + eps)) / min_sep**2)  # >= 1
+            mids.append(chord_row(x0[a] - x0[b], y0[a] - y0[b], x[a] - x[b], y[a] - y[b], min_sep))
         out.append((ca.vertcat(*rows), 1.0, np.inf))
         out.append((ca.vertcat(*mids), 1.0, np.inf))
     if keep:

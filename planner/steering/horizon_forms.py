@@ -27,7 +27,7 @@ import numpy as np
 from models.fim import sensor_masks
 
 from ..allocation import allocate_avoiding, out_of
-from .horizon_nlp import _build, _within, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
+from .horizon_nlp import _build, _within, consistent, node_states, pack, shift_steps, step_headings, turn_bounds, unpack
 from .kinematics import wrap_angle
 from .row_weights import row_weights
 from .stagewise_bounds import relaxed_bounds, violation_of
@@ -256,7 +256,7 @@ class LiftedForm:
         # makes them): they reach 1e10 with a weak prior, where IPOPT's point meets their
         # equality rows only to round-off of that size (2e-5 at fig1a's step 1200, prior 1e-6 I),
         # beyond the check below, which is then of the rows that constrain the flight.
-        x[-3 * problem.n_teams :] = np.array(problem.information(x, p)).ravel()
+        x = consistent(problem, x, p)
         f, g = problem.evaluate(x, p)
         objective = float(f)
         feasible = _within(x, np.array(g).ravel(), lbg, ubg)

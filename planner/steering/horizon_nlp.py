@@ -323,7 +323,11 @@ def step_headings(blocks, headings, node_psi) -> np.ndarray:
 def pack(problem: _Problem, psi: np.ndarray, pos: np.ndarray, p: np.ndarray) -> np.ndarray:
     """The NLP variable vector of node headings (H, U) and positions (H, U, 2), m; lifted information consistent."""
     steps = np.concatenate([psi[:, :, None], pos / KM], axis=2)  # (H, U, 3) -> psi, x, y per step
-    x = np.concatenate([steps.transpose(0, 2, 1).reshape(-1), np.zeros(3 * problem.n_teams)])
+    return consistent(problem, np.concatenate([steps.transpose(0, 2, 1).reshape(-1), np.zeros(3 * problem.n_teams)]), p)
+
+
+def consistent(problem: _Problem, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``x`` (changed in place) with its lifted information entries exactly what its trajectory gathers."""
     x[-3 * problem.n_teams :] = np.array(problem.information(x, p)).ravel()
     return x
 

@@ -1,13 +1,26 @@
 """Compiled NLP callbacks: generated C, compiled once per structure and kept on disk.
 
 A horizon NLP's callbacks (objective, constraints, their derivatives, the Hessian of the
-Lagrangian) are evaluated by CasADi's virtual machine by default. With ``jit=True`` the
-planner asks :func:`compiled_nlp` for a shared library instead: CasADi generates the C
-source of the callbacks in the signatures the solver plugin uses, gcc compiles it (one to
-two minutes for 2 teams of 3, H = 20), and the library is cached under
-:func:`jit_cache_dir`, keyed on the serialized expressions, the plugin, the flags and
-CasADi's version, so each structure compiles once per machine. Where no compiler works the
-caller silently keeps the virtual machine (and says so in the plan and the result metadata).
+Lagrangian) are evaluated by CasADi's virtual machine unless a compiled library of them is
+at hand. CasADi generates the C source of the callbacks in the signatures the solver plugin
+uses, gcc compiles it (one to two minutes for 2 teams of 3, H = 20), and the library is
+cached under :func:`jit_cache_dir`, keyed on the serialized expressions, the plugin, the
+flags and CasADi's version, so each structure compiles once per machine.
+
+Two ways to get one (the planner's ``jit``):
+
+* ``jit=True``: :func:`compiled_nlp` compiles on a cache miss and waits for it;
+* ``jit="auto"`` (the default): :func:`background_build` returns the library's path at
+  once; on a miss it writes the C source and leaves gcc running in a process of its own
+  (which outlives the caller), and the solver uses the virtual machine until the library
+  appears, then switches to it. The compiled callbacks compute the same numbers as the
+  virtual machine (no ``-ffast-math``; a 3000-step Fig. 1a closed loop with and without
+  them is identical to the last bit), so when the switch happens changes the speed only.
+  ``UAVPLAN_JIT=off`` in the environment makes ``"auto"`` the virtual machine only (the
+  test suite sets it, so that it starts no compilations).
+
+Where no compiler works the caller silently keeps the virtual machine (and says so in the
+plan and the result metadata).
 """
 
 from __future__ import annotations
@@ -15,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -47,6 +61,91 @@ def compiler_available() -> str | None:
 JIT_FLAGS = ("-O1", "-fno-math-errno", "-fPIC", "-shared")
 
 
+JIT_MODES = (False, True, "auto")
+"""The planner's ``jit``: off, compile and wait, or use what is compiled and compile the rest in the background."""
+
+STALE_BUILD = 1800.0
+"""A background build whose lock file is older than this (s) is taken to have died: another may start."""
+
+
+def auto_jit_enabled() -> bool:
+    """Whether ``jit="auto"`` may compile and load libraries: a compiler is present and ``UAVPLAN_JIT`` is not ``off`` / ``0`` / ``no``."""
+    if os.environ.get("UAVPLAN_JIT", "").strip().lower() in ("off", "0", "no", "false"):
+        return False
+    return compiler_available() is not None
+
+
+def library_path(nlp: dict, name: str, plugin: str, flags=JIT_FLAGS) -> Path:
+    """Where the cache keeps the compiled callbacks of ``nlp`` for ``plugin``: keyed on the serialized ``(x, p) -> (f, g)``, the flags, the plugin and CasADi's version."""
+    # The callbacks are determined by f, g, the plugin and CasADi's version: key the cache on
+    # the serialized expressions, so a hit costs no code generation.
+    oracle = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    key = hashlib.sha256(oracle.serialize().encode() + repr((flags, plugin, ca.__version__)).encode()).hexdigest()[:16]
+    return jit_cache_dir() / f"{name}_{key}.so"
+
+
+def _generate(nlp: dict, name: str, plugin: str, options: dict, directory: str) -> None:
+    """The C source of the callbacks ``plugin`` asks for, written to ``directory/name.c``."""
+    gen = ca.nlpsol(name, plugin, nlp, options)
+    cwd = os.getcwd()
+    os.chdir(directory)  # generate_dependencies writes into the working directory
+    try:
+        gen.generate_dependencies(f"{name}.c")
+    finally:
+        os.chdir(cwd)
+
+
+def background_build(nlp: dict, name: str, plugin: str, options: dict, flags=JIT_FLAGS) -> Path | None:
+    """The path the compiled callbacks will be at (see :func:`compiled_nlp`), compiling them in the background on a miss.
+
+    Returns at once. If the library is not in the cache and no build of it is under way (a
+    lock file next to it, younger than :data:`STALE_BUILD`), the C source is generated here
+    (about a second) and gcc runs in a session of its own, so it finishes even after this
+    process exits; the library appears at the returned path atomically when done. A build
+    that failed leaves a ``.failed`` marker and is not retried in the background. None
+    without a compiler, after a failed build, or on any error.
+    """
+    cc = compiler_available()
+    if cc is None:
+        return None
+    try:
+        jit_cache_dir().mkdir(parents=True, exist_ok=True)
+        target = library_path(nlp, name, plugin, flags)
+        failed, lock = target.with_suffix(".failed"), target.with_suffix(".building")
+        if target.exists():
+            return target
+        if failed.exists():
+            return None
+        try:
+            if time.time() - lock.stat().st_mtime < STALE_BUILD:
+                return target  # under way in another process
+            lock.unlink()
+        except FileNotFoundError:
+            pass
+        try:
+            os.close(os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return target  # another process took it just now
+        tmp = tempfile.mkdtemp(dir=jit_cache_dir())
+        try:
+            _generate(nlp, name, plugin, options, tmp)
+        except Exception:
+            shutil.rmtree(tmp, ignore_errors=True)
+            lock.unlink(missing_ok=True)
+            raise
+        q = shlex.quote
+        compile_cmd = " ".join(q(a) for a in (cc, *flags, f"{name}.c", "-o", "out.so", "-lm"))
+        script = (f"cd {q(tmp)} && {{ {compile_cmd} && mv out.so {q(str(target))} || touch {q(str(failed))}; }}; "
+                  f"cd / && rm -rf {q(tmp)} {q(str(lock))}")
+        subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+        log.info("compiling %s (%s) in the background -> %s", name, plugin, target)
+        return target
+    except (OSError, RuntimeError) as exc:
+        log.info("JIT of %s unavailable (%s): using CasADi's virtual machine", name, exc)
+        return None
+
+
 def compiled_nlp(nlp: dict, name: str, plugin: str, options: dict, flags=JIT_FLAGS) -> str | None:
     """Shared library with the NLP callbacks that solver ``plugin`` asks for, compiled once per structure.
 
@@ -64,21 +163,11 @@ def compiled_nlp(nlp: dict, name: str, plugin: str, options: dict, flags=JIT_FLA
     cache = jit_cache_dir()
     try:
         cache.mkdir(parents=True, exist_ok=True)
-        # The callbacks are determined by f, g, the plugin and CasADi's version: key the cache on
-        # the serialized expressions, so a hit costs no code generation.
-        oracle = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
-        key = hashlib.sha256(oracle.serialize().encode() + repr((flags, plugin, ca.__version__)).encode()).hexdigest()[:16]
-        target = cache / f"{name}_{key}.so"
+        target = library_path(nlp, name, plugin, flags)
         if target.exists():
             return str(target)
-        gen = ca.nlpsol(name, plugin, nlp, options)
         with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            cwd = os.getcwd()
-            os.chdir(tmp)  # generate_dependencies writes into the working directory
-            try:
-                gen.generate_dependencies(f"{name}.c")
-            finally:
-                os.chdir(cwd)
+            _generate(nlp, name, plugin, options, tmp)
             t0 = time.perf_counter()
             subprocess.run([cc, *flags, f"{name}.c", "-o", "out.so", "-lm"], cwd=tmp, check=True, capture_output=True)
             os.replace(Path(tmp, "out.so"), target)  # atomic: a concurrent build sees all or nothing

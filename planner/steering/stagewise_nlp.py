@@ -70,7 +70,7 @@ import numpy as np
 
 from .._kernel import BufferedFunction
 from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflation, _team_rows
-from .jit import compiled_nlp
+from .jit import background_build, compiled_nlp
 from .nlp_geometry import geometry_rows
 from .nlp_parameters import Rows, mask_nodes, parameter_symbols
 from .row_weights import weighted_nlp
@@ -80,6 +80,8 @@ from .stagewise_dynamics import StageDynamics, stagewise_objective
 log = logging.getLogger(__name__)
 
 SOLVERS = ("fatrop", "ipopt")
+BUILD_POLL = 1.0
+"""How often (s) a solver waiting for a background build (``jit="auto"``) looks for its library."""
 
 # IPOPT's options where it solves the stage-wise form (tests and experiments only): those of the
 # lifted form plus the adaptive barrier update.
@@ -170,8 +172,12 @@ class StagewiseNLP:
         constraints at node ``j`` (j = 1..H).
     structure : dict
         The structure key (team sensors, blocks, counts).
-    jit_requested : bool
+    jit_requested : {False, True, "auto"}
+        The planner's ``jit`` (:mod:`planner.steering.jit`).
         Compiled callbacks were asked for.
+    jit_pending : dict
+        Solver name -> path of the library a background build (``jit="auto"``) is making;
+        :meth:`solver` switches to it once it is there.
     jit_libraries : dict
         Solver name -> path of its compiled callbacks, or None where compiling was not
         possible (CasADi's virtual machine is used).
@@ -204,10 +210,11 @@ class StagewiseNLP:
     path_rows: list
     smooth_rows: np.ndarray
     structure: dict
-    jit_requested: bool
+    jit_requested: bool | str
     build_time: float
     solvers: dict = field(default_factory=dict)
     jit_libraries: dict = field(default_factory=dict)
+    jit_pending: dict = field(default_factory=dict)
     detected: dict | None = None
     memo: dict = field(default_factory=dict, repr=False)
 
@@ -256,6 +263,7 @@ class StagewiseNLP:
         merged = dict(STAGEWISE_FATROP if name == "fatrop" else STAGEWISE_IPOPT)
         merged.update(options or {})
         key = (name, tuple(sorted(merged.items())))
+        self._switch_when_built(name)
         solver = self.solvers.get(key)
         if solver is None:
             t0 = time.perf_counter()
@@ -265,17 +273,44 @@ class StagewiseNLP:
             else:
                 opts.update({"ipopt": merged})
             source = weighted_nlp(self.nlp, self.control_index) if name == "fatrop" else self.nlp
-            if self.jit_requested:
-                if name not in self.jit_libraries:
-                    tag = hashlib.sha256(repr(self.structure).encode()).hexdigest()[:10]
-                    self.jit_libraries[name] = compiled_nlp(source, f"horizon_stagewise_{tag}_{name}", name, opts)
-                if self.jit_libraries[name] is not None:
-                    source = self.jit_libraries[name]
-                    opts.pop("expand", None)
+            library = self._library(name, source, opts) if self.jit_requested else None
+            if library is not None:
+                source = library
+                opts.pop("expand", None)
             solver = ca.nlpsol(f"horizon_stagewise_{name}", name, source, opts)
             self.solvers[key] = solver
             log.info("created %s solver on the stage-wise NLP in %.2f s", name, time.perf_counter() - t0)
         return solver
+
+    def _library(self, name: str, source: dict, opts: dict) -> str | None:
+        """The compiled callbacks of solver ``name`` (first call: compiled, or with ``jit="auto"`` a background build started); None meanwhile or without them."""
+        if name not in self.jit_libraries:
+            tag = hashlib.sha256(repr(self.structure).encode()).hexdigest()[:10]
+            label = f"horizon_stagewise_{tag}_{name}"
+            if self.jit_requested == "auto":
+                target = background_build(source, label, name, opts)
+                ready = target is not None and target.exists()
+                self.jit_libraries[name] = str(target) if ready else None
+                if target is not None and not ready:
+                    self.jit_pending[name] = [target, time.monotonic() + BUILD_POLL]
+            else:
+                self.jit_libraries[name] = compiled_nlp(source, label, name, opts)
+        return self.jit_libraries[name]
+
+    def _switch_when_built(self, name: str) -> None:
+        """Where a background build of solver ``name``'s library has finished (looked for every :data:`BUILD_POLL` s): drop its solvers in the virtual machine, so the next is built on the library."""
+        pending = self.jit_pending.get(name)
+        if pending is None or time.monotonic() < pending[1]:
+            return
+        if not pending[0].exists():
+            pending[1] = time.monotonic() + BUILD_POLL
+            return
+        del self.jit_pending[name]
+        self.jit_libraries[name] = str(pending[0])
+        dropped = {id(self.solvers.pop(k)) for k in [k for k in self.solvers if k[0] == name]}
+        for key in [k for k in self.memo if k[0] == "kernel" and isinstance(k[1], tuple) and k[1][:1] == ("solver",) and k[1][1] in dropped]:
+            del self.memo[key]
+        log.info("compiled callbacks of the %s solver ready: %s", name, pending[0])
 
     def solver_kernel(self, name: str, options: dict | None = None) -> BufferedFunction:
         """Solver ``name`` (:meth:`solver`) called through buffers, one kernel per thread.
@@ -423,9 +458,11 @@ def build_stagewise(
     nofly_smoothing : {"softmax", "lse"}
         Smooth lower bound of the no-fly max: :func:`smooth_max_lower`, or
         ``logsumexp - tau log E``.
-    jit : bool
-        Compile the callbacks (cached on disk, :func:`jit_cache_dir`); falls back to the
-        virtual machine where no compiler works (see :meth:`StagewiseNLP.jit_used`).
+    jit : {False, True, "auto"}
+        Compile the callbacks (cached on disk, :func:`jit_cache_dir`); ``"auto"``: use them
+        where compiled, else compile them in the background and switch once they are
+        (:mod:`planner.steering.jit`); falls back to the virtual machine where no compiler
+        works (see :meth:`StagewiseNLP.jit_used`).
     criterion : {"sum", "steps"}
         The information term (:func:`~planner.steering.stagewise_dynamics.stagewise_objective`).
     Returns
@@ -494,7 +531,7 @@ def build_stagewise(
         path_rows=path_rows,
         smooth_rows=smooth_rows,
         structure=structure,
-        jit_requested=bool(jit),
+        jit_requested=jit if jit == "auto" else bool(jit),
         build_time=0.0,
     )
     object.__setattr__(problem, "build_time", time.perf_counter() - t0)

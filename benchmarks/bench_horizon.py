@@ -4,8 +4,11 @@ For Fig. 1a (and Fig. 1e), closed loops of ``--steps`` steps (3000; ``--quick`` 
 each configuration of ``--configs``:
 
 * ``myopic``: :class:`~planner.MyopicPlanner` (the baseline of the wall-time ratio);
-* ``fatrop``: ``RecedingHorizonPlanner(horizon=20)``, callbacks in CasADi's virtual machine;
-* ``fatrop+jit``: the same with compiled callbacks (``jit=True``);
+* ``fatrop``: ``RecedingHorizonPlanner(horizon=20, jit=False)``, callbacks in CasADi's virtual machine;
+* ``fatrop+jit``: the same with compiled callbacks (``jit=True``: compiled before the run where the cache lacks them);
+* ``default``: ``RecedingHorizonPlanner(horizon=20)``, ``jit="auto"``: the compiled callbacks where the cache
+  has them, else the virtual machine while they compile in the background (with ``--jit-cache fresh``:
+  what a user's first run on a machine gets);
 * ``fatrop+jit+joint``: ``fatrop+jit`` with one NLP for both teams at every step
   (``split_teams=False``; by default each team has its own while the teams are far apart);
 * ``fatrop+jit+circle10`` / ``fatrop+jit+circle6``: plus ``circle_horizon=10`` / ``6``
@@ -77,7 +80,8 @@ DEFAULT_OUT = HERE / "results_horizon.json"
 SCENARIOS = {"fig1a": "fig1a_sc_sc.toml", "fig1e": "fig1e_mixed.toml"}
 CONFIGS = {
     "myopic": None,
-    "fatrop": {"solver": "fatrop"},
+    "fatrop": {"solver": "fatrop", "jit": False},
+    "default": {},
     "fatrop+jit": {"solver": "fatrop", "jit": True},
     "fatrop+jit+joint": {"solver": "fatrop", "jit": True, "split_teams": False},  # one NLP for both teams always (before split_teams)
     "fatrop+jit+circle10": {"solver": "fatrop", "jit": True, "circle_horizon": 10},

@@ -352,7 +352,7 @@ def section_closed_loop(cfg) -> dict:
     fd_wall = time.perf_counter() - t0
     fd_scale = full / fd_steps
 
-    hp = RecedingHorizonPlanner(scn, horizon=20)
+    hp = RecedingHorizonPlanner(scn, horizon=20, jit=False)
     solver_label = _solver_label(hp)
     t0 = time.perf_counter()
     problem = hp.problem(team_sensors(scn))
@@ -437,7 +437,7 @@ def section_closed_loop(cfg) -> dict:
 def _solver_label(hp) -> str:
     """Which solver a horizon planner runs: "fatrop, JIT", "fatrop, VM" (CasADi's virtual machine) or "ipopt"."""
     if hp.solver == "fatrop":
-        return "fatrop, JIT" if hp.jit else "fatrop, VM"
+        return "fatrop, JIT" if hp.jit is True else "fatrop, VM"
     return hp.solver
 
 
@@ -533,7 +533,7 @@ def _horizon_case(name: str, steps: int, cold_samples: int):
     from planner import RecedingHorizonPlanner, simulate
 
     scn = scenario(name)
-    hp = RecedingHorizonPlanner(scn, horizon=20)
+    hp = RecedingHorizonPlanner(scn, horizon=20, jit=False)
     ts0 = team_sensors(scn)
     builds0 = hp.builds
     t0 = time.perf_counter()
@@ -751,7 +751,7 @@ def section_horizon(cfg) -> dict:
                                  f"{np.median(r_alt.solver_iterations[1:]):.0f}, fallbacks {int(r_alt.fallback.sum())}")
             profiles[f"{tag}: experiment, a smaller NLP or compiled callbacks through existing options"] = "\n".join(exp_lines)
     details = {"cases": cases, "horizon": 20,
-               "note": "the default RecedingHorizonPlanner(horizon=20) (fatrop, callbacks in CasADi's virtual machine); "
+               "note": "RecedingHorizonPlanner(horizon=20, jit=False) (fatrop, callbacks in CasADi's virtual machine); "
                        "warm = warm-started calls of a seeded closed-loop run (simulate, horizon mode); cold = reset() then plan at states of that run; "
                        "benchmarks/bench_horizon.py compares every solver, JIT and circle_horizon over 3000 steps"}
     return {"name": "Receding-horizon planning call, H=20 (default planner: fatrop)", "rows": rows, "details": details, "profiles": profiles}

@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import pytest
 
 from models import NoiseModel
+
+# The horizon planner's default jit="auto" compiles each NLP structure it meets in the
+# background: the suite would start dozens of minute-long compilations. Here "auto" is the
+# virtual machine; the tests of "auto" itself set UAVPLAN_JIT back (test_jit_auto.py).
+os.environ["UAVPLAN_JIT"] = "off"
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"

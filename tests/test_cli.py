@@ -741,3 +741,17 @@ def test_run_horizon_with_the_solver_options(tmp_path):
     bad = uavplan("montecarlo", str(SCENARIOS / "fig1a_sc_sc.toml"), "--mode", "horizon", "--runs", "1", "--steps", "2", "--horizon", "6",
                   "--circle-horizon", "8", "--out", str(tmp_path / "badmc"))
     assert bad.returncode == 2 and "--circle-horizon (8) must not exceed --horizon (6)" in bad.stderr
+
+
+def test_jit_flags_reach_the_planner_options():
+    """No flag: jit="auto" (compiled where cached, else compiled in the background); --jit: compile first; --no-jit: never."""
+    from planner.cli.common import _horizon_options
+    from planner.cli.parser import build_parser
+
+    parser = build_parser()
+    for flags, want in (((), "auto"), (("--jit",), True), (("--no-jit",), False)):
+        args = parser.parse_args(["run", str(FIG1A), "--mode", "horizon", *flags])
+        got = _horizon_options(args)["jit"]
+        assert got == want and type(got) is type(want)
+    with contextlib.redirect_stderr(io.StringIO()), pytest.raises(SystemExit):
+        parser.parse_args(["run", str(FIG1A), "--jit", "--no-jit"])

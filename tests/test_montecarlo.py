@@ -283,3 +283,20 @@ def test_horizon_options_reach_every_run_and_are_checked_first():
         montecarlo(scenario, runs=2, steps=3, mode="horizon", horizon=4, workers=1, horizon_options={"circle_horizon": 9})
     with pytest.raises(ValueError, match="horizon_options must not hold 'horizon'"):
         montecarlo(scenario, runs=2, steps=3, mode="horizon", horizon=4, workers=1, horizon_options={"horizon": 9})
+
+
+def test_jit_is_not_part_of_a_campaigns_identity(tmp_path):
+    """jit changes the speed, never the numbers: a campaign resumes whatever jit it is asked with, also one
+    begun when the options counted it (identity holding "jit": False); another option still refuses."""
+    scenario = load_scenario(ROOT / "examples" / "scenarios" / "fig1a_sc_sc.toml")
+    out = tmp_path / "mc"
+    kwargs = dict(runs=1, steps=2, seed=2, mode="horizon", horizon=3, workers=1, figure=False, out_dir=out)
+    montecarlo(scenario, **kwargs, horizon_options={"solver": "ipopt", "jit": False})
+    campaign = json.loads((out / "campaign.json").read_text())
+    assert campaign["identity"]["horizon_options"] == {"solver": "ipopt"}
+    campaign["identity"]["horizon_options"]["jit"] = False  # as written before jit left the identity
+    (out / "campaign.json").write_text(json.dumps(campaign))
+    again = montecarlo(scenario, **{**kwargs, "runs": 2}, horizon_options={"solver": "ipopt", "jit": "auto"})
+    assert again.resumed == 1
+    with pytest.raises(CampaignMismatchError, match="horizon_options"):
+        montecarlo(scenario, **{**kwargs, "runs": 2}, horizon_options={"solver": "fatrop"})

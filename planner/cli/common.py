@@ -281,7 +281,7 @@ def _report_result(result, label: str) -> list[str]:
 
 
 def _horizon_options(args) -> dict:
-    """The horizon planner's options the command line asks for (``--solver``, ``--jit``, ``--circle-horizon``, ``--terminal``,
+    """The horizon planner's options the command line asks for (``--solver``, ``--jit`` / ``--no-jit``, ``--circle-horizon``, ``--terminal``,
     ``--cold-start``, ``--proximal``, ``--joint``, ``--guide``, ``--terminal-allocation``)."""
     circle = getattr(args, "circle_horizon", None)
     if circle is not None and circle > args.horizon:
@@ -289,7 +289,7 @@ def _horizon_options(args) -> dict:
     solver, cold, proximal = getattr(args, "solver", "fatrop"), getattr(args, "cold_start", "ipopt"), getattr(args, "proximal", None)
     if solver == "ipopt" and (cold != "ipopt" or proximal):
         raise UsageError("--cold-start fatrop and --proximal apply to --solver fatrop")
-    options = dict(solver=solver, jit=bool(getattr(args, "jit", False)), circle_horizon=circle, terminal=getattr(args, "terminal", "fixed"))
+    options = dict(solver=solver, jit=getattr(args, "jit", "auto"), circle_horizon=circle, terminal=getattr(args, "terminal", "fixed"))
     # Only where asked for, so that a campaign's options (its identity on resume) read as before.
     if cold != "ipopt":
         options["cold_start"] = cold

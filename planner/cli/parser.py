@@ -183,9 +183,13 @@ def _simulation_options(parser: argparse.ArgumentParser, steps: int, *, mode: bo
     parser.add_argument("--horizon", type=_positive_int, default=20, metavar="H", help="horizon length of the horizon planner (default: 20)")
     parser.add_argument("--solver", choices=("fatrop", "ipopt"), default="fatrop",
                         help="solver of the horizon NLP: fatrop on the stage-wise form, or IPOPT on the lifted form (default: fatrop)")
-    parser.add_argument("--jit", action="store_true",
-                        help="compile the horizon NLP's callbacks with the C compiler (fatrop; once per NLP structure, cached on disk; "
-                             "the first compilation takes minutes)")
+    jit = parser.add_mutually_exclusive_group()
+    jit.add_argument("--jit", action="store_const", const=True, dest="jit", default="auto",
+                     help="compile the horizon NLP's callbacks with the C compiler before using them (fatrop; once per NLP structure, "
+                          "cached on disk; the first compilation takes minutes). Default: compiled callbacks where the cache has "
+                          "them, else the virtual machine while they compile in the background (the same numbers, only faster)")
+    jit.add_argument("--no-jit", action="store_const", const=False, dest="jit",
+                     help="CasADi's virtual machine only: start no compilation")
     parser.add_argument("--circle-horizon", type=_positive_int, default=None, metavar="N",
                         help="plan N nodes instead of H while every UAV circles near its keep-out circle (default: always H)")
     parser.add_argument("--cold-start", choices=("ipopt", "fatrop"), default="ipopt",

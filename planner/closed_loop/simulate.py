@@ -152,6 +152,7 @@ def simulate(
         "horizon": getattr(loop.planner, "horizon", horizon) if mode == "horizon" else None,
         "solver": getattr(loop.planner, "solver", None) if mode == "horizon" else None,
         "jit": bool(getattr(loop.planner, "jit_used", False)) if mode == "horizon" else None,
+        "jit_steps": loop.jit_steps if mode == "horizon" else None,
         "terminal": getattr(loop.planner, "terminal", None) if mode == "horizon" else None,
         "cold_start": getattr(loop.planner, "cold_start", None) if mode == "horizon" else None,
         "proximal": getattr(loop.planner, "proximal", None) if mode == "horizon" else None,

@@ -324,6 +324,7 @@ def _planned(loop: LoopState, faults: Faults, out: StepPlan, mode: str, use_prio
     out.solver_time = getattr(plan, "solver_time", 0.0)
     out.fallback = getattr(plan, "fallback", False)
     out.plan_time = getattr(plan, "solve_time", 0.0)
+    loop.jit_steps += bool(getattr(plan, "jit", False))
 
 
 def _loiter(loop: LoopState, faults: Faults, out: StepPlan, layout) -> None:

@@ -140,6 +140,7 @@ class LoopState:
     safety: object = None
     full_plan: bool = True
     held_steps: int = 0
+    jit_steps: int = 0
     event_log: list = field(default_factory=list)
 
     @property

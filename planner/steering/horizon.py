@@ -138,10 +138,17 @@ class RecedingHorizonPlanner:
         Overrides of the chosen solver's options (fatrop:
         :data:`~planner.steering.stagewise_nlp.STAGEWISE_FATROP`; IPOPT:
         :data:`DEFAULT_IPOPT`), e.g. ``{"max_iter": 1}`` to inject failures.
-    jit : bool
-        fatrop only: compile the NLP's callbacks with the system C compiler (once per NLP
-        structure, cached on disk under ``~/.cache/uavplan/jit`` or ``$UAVPLAN_JIT_CACHE``);
-        without a working compiler the virtual machine is used and plans say so (``jit``).
+    jit : {"auto", True, False}
+        fatrop only: the NLP's callbacks as code compiled by the system C compiler (once per
+        NLP structure, cached on disk under ``~/.cache/uavplan/jit`` or
+        ``$UAVPLAN_JIT_CACHE``; :mod:`planner.steering.jit`). ``"auto"`` (default): the
+        compiled callbacks where the cache has them, else CasADi's virtual machine while
+        they compile in the background (one to two minutes for 2 teams of 3), then the
+        compiled ones; the numbers are the same either way, only faster. ``True``: compile
+        on first use and wait. ``False``: the virtual machine only. ``UAVPLAN_JIT=off``
+        in the environment turns ``"auto"`` off. Without a working compiler the virtual
+        machine is used; plans say which ran (``jit``), and so does the result's
+        metadata.
     gradient : {"exact", "finite-difference"}
         Gradient of the myopic planner used for the initial rollout and the fallback.
     min_separation : float, optional
@@ -242,7 +249,7 @@ class RecedingHorizonPlanner:
         *,
         solver: str = "fatrop",
         solver_options: dict | None = None,
-        jit: bool = False,
+        jit: bool | str = "auto",
         gradient: str = "exact",
         min_separation: float | None = None,
         hard_threats: bool = False,

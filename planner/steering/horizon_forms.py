@@ -280,10 +280,10 @@ class StagewiseForm:
 
     name = "fatrop"
 
-    def __init__(self, planner, solver_options: dict | None, jit: bool):
+    def __init__(self, planner, solver_options: dict | None, jit: bool | str):
         self.planner = planner
         self.options = dict(solver_options or {})
-        self.jit = bool(jit)
+        self.jit = jit if jit == "auto" else bool(jit)
 
     def problem(self, team_sensors, constraints):
         pl = self.planner

@@ -16,6 +16,7 @@ from models._checks import as_float
 
 from .guide import GuideUnsupported, unsupported
 from .horizon_nlp import default_blocks
+from .jit import auto_jit_enabled
 from .stagewise_nlp import SOLVERS
 
 COLD_STARTS = ("ipopt", "fatrop")
@@ -84,7 +85,7 @@ class HorizonSettings:
 
     horizon: int
     solver: str
-    jit: bool
+    jit: bool | str
     min_separation: float
     constraint_set: str
     blocks: tuple
@@ -113,6 +114,17 @@ def _check_flags(solver_options, ipopt_options, **flags) -> None:
     for name, flag in flags.items():
         if not isinstance(flag, (bool, np.bool_)):
             raise TypeError(f"{name} must be True or False, got {type(flag).__name__} {flag!r}")
+
+
+def _jit_mode(jit, solver: str) -> bool | str:
+    """The planner's ``jit`` checked: True or False, or ``"auto"`` where it can apply (fatrop, a compiler, ``UAVPLAN_JIT`` not off), else False."""
+    if isinstance(jit, str) and jit == "auto":
+        return "auto" if solver == "fatrop" and auto_jit_enabled() else False
+    if not isinstance(jit, (bool, np.bool_)):
+        raise TypeError(f"jit must be True, False or 'auto', got {type(jit).__name__} {jit!r}")
+    if jit and solver != "fatrop":
+        raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
+    return bool(jit)
 
 
 def _check_blocks(blocks, horizon: int) -> tuple:
@@ -145,7 +157,8 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     separation = scenario.min_separation if min_separation is None else as_float("min_separation", min_separation, nonnegative=True)
-    _check_flags(solver_options, ipopt_options, hard_threats=hard_threats, warm_start=warm_start, jit=jit, rescue=rescue,
+    jit = _jit_mode(jit, solver)
+    _check_flags(solver_options, ipopt_options, hard_threats=hard_threats, warm_start=warm_start, rescue=rescue,
                  split_teams=split_teams, guide=guide)
     if guide:
         _check_guide(scenario, hard_threats, split_teams)
@@ -164,8 +177,6 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
         solve_timeout = as_float("solve_timeout", solve_timeout, positive=True)
         if solver != "fatrop":
             raise ValueError("solve_timeout applies to solver='fatrop' (IPOPT bounds its own time: ipopt_options max_wall_time)")
-    if jit and solver != "fatrop":
-        raise ValueError("jit applies to solver='fatrop' (IPOPT solves the lifted NLP in the virtual machine)")
     if constraint_set is None:
         constraint_set = "all" if solver == "fatrop" else "adaptive"
     if constraint_set not in ("all", "adaptive"):
@@ -194,7 +205,7 @@ def horizon_settings(scenario, horizon, *, solver, solver_options, jit, gradient
     distance = as_float("circle_distance", circle_distance, nonnegative=True)
     fixed = TERMINAL_SPANS * int(sum(full)) if terminal_steps is None else as_float("terminal_steps", terminal_steps, nonnegative=True)
     return HorizonSettings(
-        horizon=int(horizon), solver=solver, jit=bool(jit), min_separation=separation, constraint_set=constraint_set, blocks=full,
+        horizon=int(horizon), solver=solver, jit=jit, min_separation=separation, constraint_set=constraint_set, blocks=full,
         circle_blocks=circle_blocks, circle_horizon=None if circle_horizon is None else int(circle_horizon), circle_distance=distance,
         hard_threats=bool(hard_threats), warm_start=bool(warm_start), terminal_steps=fixed, fixed_terminal=terminal_steps is not None,
         terminal=terminal, cold_start=cold_start, proximal=weight, split_teams=bool(split_teams),

@@ -207,9 +207,23 @@ def _campaign_identity(scenario_toml: str, mode, steps, seq: np.random.SeedSeque
         "horizon": horizon if mode == "horizon" else None,
         "gradient": gradient,
     }
-    if options and mode == "horizon":  # only when given: campaigns begun before the options resume
-        identity["horizon_options"] = {k: v for k, v in options}
+    kept = {k: v for k, v in options if k not in NOT_IDENTITY}
+    if kept and mode == "horizon":  # only when given: campaigns begun before the options resume
+        identity["horizon_options"] = kept
     return identity
+
+
+NOT_IDENTITY = ("jit",)
+"""Horizon options that change the speed, never the numbers (compiled callbacks compute what the virtual machine does): not part of a campaign's identity."""
+
+
+def _comparable(identity: dict) -> dict:
+    """A stored identity without the options of :data:`NOT_IDENTITY` (campaigns begun when they counted resume)."""
+    options = identity.get("horizon_options")
+    if not isinstance(options, dict):
+        return identity
+    kept = {k: v for k, v in options.items() if k not in NOT_IDENTITY}
+    return {**{k: v for k, v in identity.items() if k != "horizon_options"}, **({"horizon_options": kept} if kept else {})}
 
 
 def _identity_id(identity: dict) -> str:
@@ -227,7 +241,7 @@ def _prepare_directory(out: Path, identity: dict, scenario: Scenario, seed, runs
             raise CampaignMismatchError(f"{path}: cannot read the campaign description ({exc}); use another directory") from exc
         if stored.get("format") != CAMPAIGN_FORMAT:
             raise CampaignMismatchError(f"{path} is not a uavplan Monte Carlo campaign; use another directory")
-        old = stored.get("identity", {})
+        old = _comparable(stored.get("identity", {}))
         differ = [key for key in identity if old.get(key) != identity[key]]
         if differ:
             details = "; ".join(f"{k}: this campaign has {_show(identity[k])}, {out} holds {_show(old.get(k))}" for k in differ)

@@ -82,7 +82,9 @@ class SimulationResult:
         mode, seed, steps, gradient, horizon, information, loss, wall time, the events
         injected (``events``), what the loop did about them (``event_log``: a list of
         ``{"step", "message"}``) and ``held_steps`` (UAV-steps whose plan was not finite
-        and whose heading was held instead).
+        and whose heading was held instead); in horizon mode also the planner's settings,
+        ``jit`` (the last solve ran compiled callbacks) and ``jit_steps`` (the steps whose
+        plan did).
     scenario : Scenario or None
         The scenario that was run.
     """

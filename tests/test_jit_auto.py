@@ -14,6 +14,7 @@ import pytest
 from planner import RecedingHorizonPlanner, simulate
 from planner.scenario.layout import check_plan_inputs
 from planner.steering import jit as jit_module
+from planner.steering import stagewise_jit as sj
 from planner.steering import stagewise_nlp as sw
 
 from helpers import close_scenario
@@ -29,7 +30,7 @@ def auto(monkeypatch, tmp_path):
     """``jit="auto"`` enabled, an empty cache in ``tmp_path``, solvers polling for libraries at every call."""
     monkeypatch.delenv("UAVPLAN_JIT", raising=False)
     monkeypatch.setenv("UAVPLAN_JIT_CACHE", str(tmp_path))
-    monkeypatch.setattr(sw, "BUILD_POLL", 0.0)
+    monkeypatch.setattr(sj, "BUILD_POLL", 0.0)
     sw.build_stagewise.cache_clear()  # problems of other tests hold other caches' libraries
     yield tmp_path
     sw.build_stagewise.cache_clear()
@@ -143,3 +144,24 @@ def test_a_lock_left_by_a_build_that_died_is_taken_over(auto):
     os.utime(lock, (old, old))
     assert jit_module.background_build(source, "probe", "fatrop", opts) == target
     assert _wait_for_libraries(auto) == [target]
+
+
+def test_compile_builds_what_the_planner_starts_with_so_a_run_never_waits(auto):
+    """RecedingHorizonPlanner.compile: every NLP the run meets at its start is in the cache afterwards, so a run
+    with jit="auto" starts no background build and plans compiled from its first fatrop solve."""
+    scenario = _scenario()
+    planner = RecedingHorizonPlanner(scenario, horizon=HORIZON, circle_horizon=2)
+    lines = []
+    done = planner.compile(progress=lines.append)
+    assert [(d["label"], d["nodes"]) for d in done] == [("team 1", 3), ("team 1", 2)]  # one team: no team planners
+    assert all(d["library"] is not None and os.path.exists(d["library"]) and not d["cached"] for d in done)
+    assert lines == ["team 1, 3 nodes: compiling...", "team 1, 2 nodes: compiling..."]
+    assert [d["cached"] for d in planner.compile()] == [True, True]
+    result = simulate(scenario, steps=STEPS, mode="horizon", seed=0, planner=RecedingHorizonPlanner(scenario, horizon=HORIZON, circle_horizon=2))
+    assert not list(auto.glob("*.building"))  # nothing left to build
+    # jit=True compiles (here: finds) each library before its first solve: every fatrop plan compiled.
+    waited = simulate(scenario, steps=STEPS, mode="horizon", seed=0, planner=RecedingHorizonPlanner(scenario, horizon=HORIZON, circle_horizon=2, jit=True))
+    assert result.metadata["jit_steps"] == waited.metadata["jit_steps"] > 0
+    np.testing.assert_array_equal(result.positions, waited.positions)
+    with pytest.raises(ValueError, match="solver='fatrop'"):
+        RecedingHorizonPlanner(scenario, solver="ipopt").compile()

@@ -58,7 +58,6 @@ plays the free initial state of its first stage).
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import threading
 import time
@@ -70,7 +69,7 @@ import numpy as np
 
 from .._kernel import BufferedFunction
 from .horizon_nlp import DEFAULT_IPOPT, KM, _clearances, _constrained, _inflation, _team_rows
-from .jit import background_build, compiled_nlp
+from .stagewise_jit import CompiledCallbacks
 from .nlp_geometry import geometry_rows
 from .nlp_parameters import Rows, mask_nodes, parameter_symbols
 from .row_weights import weighted_nlp
@@ -80,8 +79,6 @@ from .stagewise_dynamics import StageDynamics, stagewise_objective
 log = logging.getLogger(__name__)
 
 SOLVERS = ("fatrop", "ipopt")
-BUILD_POLL = 1.0
-"""How often (s) a solver waiting for a background build (``jit="auto"``) looks for its library."""
 
 # IPOPT's options where it solves the stage-wise form (tests and experiments only): those of the
 # lifted form plus the adaptive barrier update.
@@ -134,7 +131,7 @@ FEASIBILITY_TOL = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
-class StagewiseNLP:
+class StagewiseNLP(CompiledCallbacks):
     """A built stage-wise horizon NLP: solvers, evaluation functions, sizes and index maps.
 
     Attributes
@@ -258,21 +255,11 @@ class StagewiseNLP:
         followed by ``n_g`` row weights, the reference turns and the proximal weights (one
         each per control).
         """
-        if name not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
-        merged = dict(STAGEWISE_FATROP if name == "fatrop" else STAGEWISE_IPOPT)
-        merged.update(options or {})
-        key = (name, tuple(sorted(merged.items())))
+        key, source, opts = self._solver_inputs(name, options)
         self._switch_when_built(name)
         solver = self.solvers.get(key)
         if solver is None:
             t0 = time.perf_counter()
-            opts = {"print_time": False, "error_on_fail": False, "equality": self.equality}
-            if name == "fatrop":
-                opts.update({"structure_detection": "auto", "fatrop": merged, "expand": True})
-            else:
-                opts.update({"ipopt": merged})
-            source = weighted_nlp(self.nlp, self.control_index) if name == "fatrop" else self.nlp
             library = self._library(name, source, opts) if self.jit_requested else None
             if library is not None:
                 source = library
@@ -282,35 +269,19 @@ class StagewiseNLP:
             log.info("created %s solver on the stage-wise NLP in %.2f s", name, time.perf_counter() - t0)
         return solver
 
-    def _library(self, name: str, source: dict, opts: dict) -> str | None:
-        """The compiled callbacks of solver ``name`` (first call: compiled, or with ``jit="auto"`` a background build started); None meanwhile or without them."""
-        if name not in self.jit_libraries:
-            tag = hashlib.sha256(repr(self.structure).encode()).hexdigest()[:10]
-            label = f"horizon_stagewise_{tag}_{name}"
-            if self.jit_requested == "auto":
-                target = background_build(source, label, name, opts)
-                ready = target is not None and target.exists()
-                self.jit_libraries[name] = str(target) if ready else None
-                if target is not None and not ready:
-                    self.jit_pending[name] = [target, time.monotonic() + BUILD_POLL]
-            else:
-                self.jit_libraries[name] = compiled_nlp(source, label, name, opts)
-        return self.jit_libraries[name]
-
-    def _switch_when_built(self, name: str) -> None:
-        """Where a background build of solver ``name``'s library has finished (looked for every :data:`BUILD_POLL` s): drop its solvers in the virtual machine, so the next is built on the library."""
-        pending = self.jit_pending.get(name)
-        if pending is None or time.monotonic() < pending[1]:
-            return
-        if not pending[0].exists():
-            pending[1] = time.monotonic() + BUILD_POLL
-            return
-        del self.jit_pending[name]
-        self.jit_libraries[name] = str(pending[0])
-        dropped = {id(self.solvers.pop(k)) for k in [k for k in self.solvers if k[0] == name]}
-        for key in [k for k in self.memo if k[0] == "kernel" and isinstance(k[1], tuple) and k[1][:1] == ("solver",) and k[1][1] in dropped]:
-            del self.memo[key]
-        log.info("compiled callbacks of the %s solver ready: %s", name, pending[0])
+    def _solver_inputs(self, name: str, options: dict | None) -> tuple[tuple, dict, dict]:
+        """``(cache key, NLP, nlpsol options)`` of solver ``name`` with ``options`` (see :meth:`solver`)."""
+        if name not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
+        merged = dict(STAGEWISE_FATROP if name == "fatrop" else STAGEWISE_IPOPT)
+        merged.update(options or {})
+        opts = {"print_time": False, "error_on_fail": False, "equality": self.equality}
+        if name == "fatrop":
+            opts.update({"structure_detection": "auto", "fatrop": merged, "expand": True})
+        else:
+            opts.update({"ipopt": merged})
+        source = weighted_nlp(self.nlp, self.control_index) if name == "fatrop" else self.nlp
+        return (name, tuple(sorted(merged.items()))), source, opts
 
     def solver_kernel(self, name: str, options: dict | None = None) -> BufferedFunction:
         """Solver ``name`` (:meth:`solver`) called through buffers, one kernel per thread.

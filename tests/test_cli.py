@@ -755,3 +755,19 @@ def test_jit_flags_reach_the_planner_options():
         assert got == want and type(got) is type(want)
     with contextlib.redirect_stderr(io.StringIO()), pytest.raises(SystemExit):
         parser.parse_args(["run", str(FIG1A), "--jit", "--no-jit"])
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="no C compiler")
+def test_compile_fills_the_cache_and_says_what_it_did(tmp_path):
+    """uavplan compile: the joint NLP of a 2-node planner compiled into $UAVPLAN_JIT_CACHE, then found there; without a
+    compiler a usage error (exit code 2)."""
+    env = {**ENV, "UAVPLAN_JIT_CACHE": str(tmp_path / "cache")}
+    args = [sys.executable, "-m", "planner", "compile", str(FIG1A), "--horizon", "2", "--joint"]
+    first = subprocess.run(args, capture_output=True, text=True, env=env, timeout=180)
+    assert first.returncode == 0, first.stderr
+    assert "every team, 2 nodes: compiling..." in first.stdout and "1 of 1 NLP(s) compiled into" in first.stdout
+    assert len(list((tmp_path / "cache").glob("*.so"))) == 1
+    again = subprocess.run(args, capture_output=True, text=True, env=env, timeout=180)
+    assert again.returncode == 0 and "every team, 2 nodes: in the cache" in again.stdout
+    bare = subprocess.run(args, capture_output=True, text=True, env={**env, "PATH": str(tmp_path), "CC": ""}, timeout=180)
+    assert bare.returncode == 2 and "no C compiler" in bare.stderr

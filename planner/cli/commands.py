@@ -1,4 +1,4 @@
-"""The subcommands: run, demo, compare, montecarlo, export, validate (each ``cmd_*(args) -> exit code``)."""
+"""The subcommands: run, demo, compare, montecarlo, export, validate, compile (each ``cmd_*(args) -> exit code``)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from .common import (
     _default_out,
     _fmt,
     _horizon_options,
+    _horizon_planner,
     _load_scenario,
     _one_line,
     _phases,
@@ -227,3 +228,22 @@ def cmd_validate(args) -> int:
         )
     return 2 if bad else 0
 
+
+def cmd_compile(args) -> int:
+    """Compile the callbacks of every horizon NLP the planner starts the scenario with (:func:`~planner.steering.horizon_compile.compile_callbacks`)."""
+    from ..steering.jit import compiler_available, jit_cache_dir
+
+    if compiler_available() is None:
+        raise UsageError("no C compiler (set CC, or install gcc): the horizon planner runs in CasADi's virtual machine here")
+    scenario = _load_scenario(args.scenario)
+    planner = _horizon_planner(scenario, args)
+    done = planner.compile(progress=lambda text: _print(args, text))
+    failed = [d for d in done if d["library"] is None]
+    for d in done:
+        if d["library"] is not None and not d["cached"]:
+            _print(args, f"  {d['label']}, {d['nodes']} node{'' if d['nodes'] == 1 else 's'}: compiled in {d['seconds']:.0f} s")
+    _print(args, f"{len(done) - len(failed)} of {len(done)} NLP(s) compiled into {jit_cache_dir()}")
+    if failed:
+        log.error("compilation failed for %s (run with --verbose for the compiler's message)", ", ".join(d["label"] for d in failed))
+        return 1
+    return 0

@@ -7,7 +7,7 @@ import re
 import sys
 
 from ..studies.comparison import DEFAULT_TARGET_AREA
-from .commands import cmd_compare, cmd_demo, cmd_export, cmd_montecarlo, cmd_run, cmd_validate
+from .commands import cmd_compare, cmd_compile, cmd_demo, cmd_export, cmd_montecarlo, cmd_run, cmd_validate
 from .common import (
     COMPARE_STEPS,
     DEMO_STEPS,
@@ -31,6 +31,7 @@ examples:
   {PROG} compare examples/scenarios/fig1d_tdoa_aoa.toml --steps 300
   {PROG} montecarlo examples/scenarios/fig1a_sc_sc.toml --runs 64 --steps 500 --out out/mc
   {PROG} export out/fig1a --origin 47.3977,8.5456,408 --format qgc-wpl
+  {PROG} compile examples/scenarios/fig1a_sc_sc.toml   the horizon NLPs' callbacks, before a mission
 
 exit codes: 0 success, 2 bad usage or bad scenario file, 1 any other error.
 '{PROG} COMMAND --help' shows the options and examples of each command.
@@ -107,6 +108,19 @@ naming the file, the line, the key, what is expected and what was given (exit co
 
 examples:
   {PROG} validate examples/scenarios/*.toml
+"""
+
+
+_COMPILE_EPILOG = f"""\
+compiles, and waits for, the C callbacks of every horizon NLP the planner starts this
+scenario with (each team's and the joint one; with --circle-horizon the shorter ones too)
+into ~/.cache/uavplan/jit (or $UAVPLAN_JIT_CACHE), one to two minutes each on a miss.
+Without it the horizon planner compiles them in the background on first use and runs
+slower until they are built; the numbers are the same either way.
+
+examples:
+  {PROG} compile examples/scenarios/fig1a_sc_sc.toml
+  {PROG} compile examples/scenarios/zones_concave.toml --horizon 12
 """
 
 
@@ -253,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_export(sub, formatter)
     _add_demo(sub, formatter)
     _add_validate(sub, formatter)
+    _add_compile(sub, formatter)
     return parser
 
 
@@ -338,3 +353,16 @@ def _add_validate(sub, formatter) -> None:
     p.add_argument("scenario", metavar="SCENARIO.toml", nargs="+", help="scenario file(s)")
     _common(p, quiet=False)
     p.set_defaults(handler=cmd_validate)
+
+
+def _add_compile(sub, formatter) -> None:
+    p = sub.add_parser("compile", help="compile the horizon planner's NLP callbacks for a scenario, before a mission",
+                       description="Compile the horizon NLPs' callbacks of a scenario into the cache.",
+                       epilog=_COMPILE_EPILOG, formatter_class=formatter)
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    p.add_argument("--horizon", type=_positive_int, default=20, metavar="H", help="horizon length of the horizon planner (default: 20)")
+    p.add_argument("--circle-horizon", type=_positive_int, default=None, metavar="N",
+                   help="also the NLPs of N nodes the planner uses while every UAV circles (default: none)")
+    p.add_argument("--joint", action="store_true", help="the planner plans every team with one NLP: only that one")
+    _common(p)
+    p.set_defaults(handler=cmd_compile, gradient="exact", jit="auto")

@@ -41,6 +41,7 @@ import numpy as np
 
 from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
+from .horizon_compile import compile_callbacks
 from .horizon_constraints import adaptive_constraints, all_constraints, escape_pairs
 from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_escape, myopic_rollout, planned_masks
 from .horizon_nlp import DEFAULT_IPOPT, _build, default_blocks, pack
@@ -139,16 +140,10 @@ class RecedingHorizonPlanner:
         :data:`~planner.steering.stagewise_nlp.STAGEWISE_FATROP`; IPOPT:
         :data:`DEFAULT_IPOPT`), e.g. ``{"max_iter": 1}`` to inject failures.
     jit : {"auto", True, False}
-        fatrop only: the NLP's callbacks as code compiled by the system C compiler (once per
-        NLP structure, cached on disk under ``~/.cache/uavplan/jit`` or
-        ``$UAVPLAN_JIT_CACHE``; :mod:`planner.steering.jit`). ``"auto"`` (default): the
-        compiled callbacks where the cache has them, else CasADi's virtual machine while
-        they compile in the background (one to two minutes for 2 teams of 3), then the
-        compiled ones; the numbers are the same either way, only faster. ``True``: compile
-        on first use and wait. ``False``: the virtual machine only. ``UAVPLAN_JIT=off``
-        in the environment turns ``"auto"`` off. Without a working compiler the virtual
-        machine is used; plans say which ran (``jit``), and so does the result's
-        metadata.
+        fatrop only: the callbacks compiled by the C compiler, cached on disk
+        (:mod:`planner.steering.jit`). ``"auto"`` (default): where cached, else the virtual
+        machine while they compile in the background (the same numbers); ``True``: compile
+        first and wait (or :meth:`compile`); ``False``, or ``UAVPLAN_JIT=off``: never.
     gradient : {"exact", "finite-difference"}
         Gradient of the myopic planner used for the initial rollout and the fallback.
     min_separation : float, optional
@@ -175,25 +170,19 @@ class RecedingHorizonPlanner:
         ``solver="ipopt"`` (as ``solver_options``), of the rescue with fatrop.
     circle_horizon : int, optional
         Adaptive effort: plan ``circle_horizon`` nodes (:func:`default_blocks`) instead of
-        ``horizon`` while every UAV is within ``circle_distance`` (m) of its team's keep-out
-        circle. Plans then have that many nodes.
+        ``horizon`` while every UAV is within ``circle_distance`` (m) of its keep-out circle.
     circle_distance : float, m
     constraint_set : {"all", "adaptive"}, optional
         ``"all"``: every keep-out and pair at every node, one NLP structure for the run (one
         JIT compilation); ``"adaptive"``: only those the plan can reach (rebuilt when that
         changes). Default ``"all"`` for fatrop, ``"adaptive"`` for IPOPT.
     rescue : bool
-        fatrop only: a solve that fails is retried from the same start, first by fatrop on
-        the bounds relaxed to the start (the smooth zone, area and hard-circle rows it
-        violates asked to be no worse; status ``"<fatrop's>; relaxed: <fatrop's>"``), then by
-        IPOPT on the lifted NLP, and if both fail the start itself is the plan where it meets
-        the relaxed bounds; only then, or where the first step does not certify, the step
-        falls back to the myopic step. fatrop has no feasibility restoration: a shifted start
-        that a conservative smooth row rejects (a UAV the myopic step left against a zone)
-        would otherwise fall back step after step (plans say which solver gave them, ``solver``).
-        Not the retry of a cold start whose solves all failed, from the safety layer's escape
-        (status ``"...; escape: ..."``, :func:`~planner.steering.horizon_forms.from_escape`),
-        which runs either way and with either solver and is taken only where it converges.
+        fatrop only: a failed solve retried from the same start by fatrop on the bounds
+        relaxed to the start (the smooth geometry rows it violates kept no worse; status
+        ``"...; relaxed: ..."``), then by IPOPT on the lifted NLP, then the start itself where
+        it meets the relaxed bounds (fatrop has no feasibility restoration). Not the retry of
+        a failed cold start from the safety layer's escape (``"...; escape: ..."``,
+        :func:`~planner.steering.horizon_forms.from_escape`), which runs either way.
     cold_start : {"ipopt", "fatrop"}
         fatrop only: the solver of a cold start (the first plan, and every plan after a
         fallback, a ``reset`` or a change of constraint set). ``"ipopt"`` (default): IPOPT on
@@ -345,6 +334,10 @@ class RecedingHorizonPlanner:
         radii = (lay.hard_radii + self.myopic.keep_out_margin)[lay.team_of_uav]
         gap = np.linalg.norm(P - S[lay.team_of_uav], axis=1) - radii
         return bool(np.all(gap <= self.circle_distance))
+
+    def compile(self, progress=None) -> list:
+        """Compile now the callbacks of every NLP this planner starts with (:func:`~planner.steering.horizon_compile.compile_callbacks`)."""
+        return compile_callbacks(self, progress)
 
     def team_planners(self) -> list:
         """The per-team planners of ``split_teams`` (built now where they were not); ``[]`` where the planner never splits."""

@@ -1,0 +1,69 @@
+"""Compile a horizon planner's NLP callbacks now, before a mission, instead of in the background on first use.
+
+With ``jit="auto"`` (the default) a structure the cache lacks is solved in CasADi's virtual
+machine while it compiles in the background, one to two minutes for the joint NLP of 2
+teams of 3. :func:`compile_callbacks` builds, and waits for, every structure a planner starts
+with: its own NLP (each team's kinds as the scenario gives them; a dynamic team's are
+parameters), each team's NLP where it plans the teams apart (``split_teams``), and the same
+with ``circle_horizon`` nodes where it has that option. A mission then runs compiled from its
+first fatrop solve. Structures met later (a UAV lost, a kind dropped from a fixed team) are
+not foreseen; ``jit="auto"`` builds those when they come. ``uavplan compile`` is this on the
+command line.
+"""
+
+from __future__ import annotations
+
+import time
+
+
+def _jobs(planner) -> list:
+    """``(label, planner, team_sensors)`` for every NLP ``planner`` starts with (its teams' planners too)."""
+    teams = planner.scenario.teams
+    names = [team.name or f"team {i + 1}" for i, team in enumerate(teams)]
+    kinds = tuple(tuple(team.sensors) for team in teams)
+    jobs = [("every team" if len(kinds) > 1 else names[0], planner, kinds)]
+    for name, team, team_planner in zip(names, teams, planner.team_planners()):
+        jobs.append((name, team_planner, (tuple(team.sensors),)))
+    return jobs
+
+
+def _nodes(n: int) -> str:
+    return f"{n} node" + ("" if n == 1 else "s")
+
+
+def compile_callbacks(planner, progress=None) -> list[dict]:
+    """Compile the fatrop callbacks of every NLP ``planner`` starts with into the cache, waiting for each.
+
+    ``progress(text)``, if given, is told what is compiled before each build. Returns one
+    dict per structure: ``label`` (the teams it plans), ``nodes``, ``library`` (its path, or
+    None where no compiler works), ``seconds`` and ``cached`` (it was there already). A
+    planner with ``jit`` True or ``"auto"`` uses the libraries from its next solve.
+
+    Raises
+    ------
+    ValueError
+        ``planner`` solves with IPOPT (its callbacks run in the virtual machine).
+    """
+    if planner.solver != "fatrop":
+        raise ValueError(f"compiled callbacks apply to solver='fatrop'; this planner's is {planner.solver!r}")
+    from .jit import compiler_available, library_path
+
+    done = []
+    for label, hp, kinds in _jobs(planner):
+        configs = [hp._full] + ([hp._reduced] if hp._reduced is not None else [])
+        for config in configs:
+            kept = (hp.blocks, hp._nodes, hp._ends, hp.span)
+            hp._use(config)
+            try:
+                problem = hp.problem(kinds)
+            finally:
+                hp._use(kept)
+            key, source, _ = problem._solver_inputs("fatrop", hp._form.options)
+            cached = compiler_available() is not None and library_path(source, problem._label("fatrop"), "fatrop").exists()
+            if progress is not None:
+                progress(f"{label}, {_nodes(config[1])}: " + ("in the cache" if cached else "compiling..."))
+            t0 = time.perf_counter()
+            path = problem.compile("fatrop", hp._form.options)
+            done.append({"label": label, "nodes": int(config[1]), "library": path, "seconds": time.perf_counter() - t0,
+                         "cached": bool(cached)})
+    return done

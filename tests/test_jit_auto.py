@@ -165,3 +165,15 @@ def test_compile_builds_what_the_planner_starts_with_so_a_run_never_waits(auto):
     np.testing.assert_array_equal(result.positions, waited.positions)
     with pytest.raises(ValueError, match="solver='fatrop'"):
         RecedingHorizonPlanner(scenario, solver="ipopt").compile()
+
+
+def test_a_library_that_does_not_load_leaves_the_virtual_machine(auto):
+    """A file in the cache that is no library (copied from another machine, truncated): a warning, then the VM, the same plans."""
+    vm, _ = _positions({"jit": False})
+    _positions({})
+    (library,) = _wait_for_libraries(auto)
+    library.write_bytes(b"not a shared library")
+    sw.build_stagewise.cache_clear()
+    broken, planner = _positions({})
+    assert broken.metadata["jit_steps"] == 0 and not planner.jit_used
+    np.testing.assert_array_equal(broken.positions, vm.positions)

@@ -15,6 +15,8 @@ import logging
 import time
 from pathlib import Path
 
+import casadi as ca
+
 from .jit import background_build, compiled_nlp
 
 log = logging.getLogger("planner.steering.stagewise_nlp")
@@ -71,3 +73,12 @@ class CompiledCallbacks:
         for key in [k for k in self.memo if k[0] == "kernel" and isinstance(k[1], tuple) and k[1][:1] == ("solver",) and k[1][1] in dropped]:
             del self.memo[key]
         log.info("compiled callbacks of the %s solver ready: %s", name, pending[0])
+
+    def _on_library(self, name: str, library: str, opts: dict):
+        """Solver ``name`` on the compiled ``library``; None where the library does not load (then never tried again: the virtual machine)."""
+        try:
+            return ca.nlpsol(f"horizon_stagewise_{name}", name, library, {k: v for k, v in opts.items() if k != "expand"})
+        except RuntimeError as exc:
+            log.warning("compiled callbacks %s do not load (%s): CasADi's virtual machine instead", library, " ".join(str(exc).split())[:200])
+            self.jit_libraries[name] = None
+            return None

@@ -261,10 +261,9 @@ class StagewiseNLP(CompiledCallbacks):
         if solver is None:
             t0 = time.perf_counter()
             library = self._library(name, source, opts) if self.jit_requested else None
-            if library is not None:
-                source = library
-                opts.pop("expand", None)
-            solver = ca.nlpsol(f"horizon_stagewise_{name}", name, source, opts)
+            solver = self._on_library(name, library, opts) if library is not None else None
+            if solver is None:
+                solver = ca.nlpsol(f"horizon_stagewise_{name}", name, source, opts)
             self.solvers[key] = solver
             log.info("created %s solver on the stage-wise NLP in %.2f s", name, time.perf_counter() - t0)
         return solver

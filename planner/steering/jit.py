@@ -129,16 +129,16 @@ def background_build(nlp: dict, name: str, plugin: str, options: dict, flags=JIT
         tmp = tempfile.mkdtemp(dir=jit_cache_dir())
         try:
             _generate(nlp, name, plugin, options, tmp)
-        except Exception:
+            q = shlex.quote
+            compile_cmd = " ".join(q(a) for a in (cc, *flags, f"{name}.c", "-o", "out.so", "-lm"))
+            script = (f"cd {q(tmp)} && {{ {compile_cmd} && mv out.so {q(str(target))} || touch {q(str(failed))}; }}; "
+                      f"cd / && rm -rf {q(tmp)} {q(str(lock))}")
+            subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+        except Exception:  # nothing started: leave no lock that would make others wait for it
             shutil.rmtree(tmp, ignore_errors=True)
             lock.unlink(missing_ok=True)
             raise
-        q = shlex.quote
-        compile_cmd = " ".join(q(a) for a in (cc, *flags, f"{name}.c", "-o", "out.so", "-lm"))
-        script = (f"cd {q(tmp)} && {{ {compile_cmd} && mv out.so {q(str(target))} || touch {q(str(failed))}; }}; "
-                  f"cd / && rm -rf {q(tmp)} {q(str(lock))}")
-        subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         start_new_session=True)
         log.info("compiling %s (%s) in the background -> %s", name, plugin, target)
         return target
     except (OSError, RuntimeError) as exc:

@@ -17,6 +17,7 @@ from safety_oracles import check_run
 
 from models.fim import hybrid_fim
 from planner import RecedingHorizonPlanner, simulate
+import planner.steering.guide as guide_module
 from planner.steering.guide import (
     FLOOR,
     GuideUnsupported,
@@ -99,7 +100,12 @@ def test_the_lateral_fan_never_closes_up_and_the_index_fan_can(order):
         assert closest(False) < 50.0
 
 
-def test_the_guides_plan_is_the_flight_its_turns_give_within_the_limits_and_no_worse_than_its_start(bunched):
+@pytest.mark.parametrize("tol", [None, 1e-6])
+def test_the_guides_plan_is_the_flight_its_turns_give_within_the_limits_and_no_worse_than_its_start(bunched, monkeypatch, tol):
+    """The guide's options (``tol = 1e-4``) stop its first solve near the fan it starts from, no worse than it; solved to
+    1e-6 the same NLP finds a plan better than the fan by more than 0.1 in its objective (the mean log det)."""
+    if tol is not None:
+        monkeypatch.setattr(guide_module, "GUIDE_IPOPT", {**guide_module.GUIDE_IPOPT, "tol": tol})
     team = bunched.teams[0]
     guide = TeamGuide(team, bunched, window_s=600.0)
     assert guide.N == 24 and guide.block == 25 and guide.checkpoints == (6, 12, 18, 24)
@@ -114,7 +120,7 @@ def test_the_guides_plan_is_the_flight_its_turns_give_within_the_limits_and_no_w
     P, _ = fly(P0, psi0, np.repeat(turns, 25, axis=0), bunched.step_length)
     assert objective == pytest.approx(flight_objective(P, team.sensors, s, bunched.noise, prior, 5, ends), rel=1e-6)
     P_start, _ = fly(P0, psi0, np.repeat(start, 25, axis=0), bunched.step_length)
-    assert objective > flight_objective(P_start, team.sensors, s, bunched.noise, prior, 5, ends) + 0.1
+    assert objective > flight_objective(P_start, team.sensors, s, bunched.noise, prior, 5, ends) + (0.1 if tol else 0.0)
     assert np.all(np.linalg.norm(P[25::25] - s, axis=2) >= team.hard_radius * (1 - 1e-6))
     sampled = P[5::5]
     gaps = min(np.linalg.norm(sampled[:, a] - sampled[:, b], axis=1).min() for a, b in ((0, 1), (0, 2), (1, 2)))

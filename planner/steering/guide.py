@@ -21,11 +21,11 @@ guided until one of its UAVs is within :data:`HANDOVER_M` of its keep-out circle
 horizon NLP for good.
 
 What it gains and costs (``benchmarks/bench_lookahead.py --variants guide``; README, *Where
-look-ahead matters*, and docs/horizon.md, *The mission guide*): on ``lookahead_bunched`` and
-Fig. 1a, seeds 0 and 1, it is no later than the myopic step at 1e-3 and 1e-4 m^2 on all 8
-team-runs (the horizon alone: 8 since its final node counts 360 measurements, 6 with 240), the bunched column
-15-16 % sooner at 1e-4 (the horizon 10-11 %); but the final ``A_1sigma`` is the larger than the horizon's on 5 of 8
-and its solves take seconds, so it is off by default. IPOPT runs with the adaptive barrier update (:data:`GUIDE_IPOPT`): with the
+look-ahead matters*, and docs/horizon.md, *The mission guide*): on ``lookahead_bunched``,
+Fig. 1a (seeds 0 and 1), Fig. 1d and 1e (seed 0) it is no later than the myopic step at 1e-3
+and 1e-4 m^2 on all 12 team-runs, the bunched column 16.7 % sooner at 1e-4 (the horizon
+9.7 %); but the final ``A_1sigma`` is the larger than the horizon's on 5 of 12 and a run
+takes 3-5x the horizon's, so it is off by default. IPOPT runs with the adaptive barrier update (:data:`GUIDE_IPOPT`): with the
 monotone one the first solve from the fan stalled at the iteration limit.
 The guide knows no no-fly zone, operating area or hard threat circle, so a scenario with any
 of them is refused.
@@ -70,9 +70,13 @@ POSITION_UNIT_M = 1000.0
 """m: the unit of the guide NLP's position variables."""
 USABLE = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded")
 """IPOPT statuses whose point the guide flies (the last, its last iterate); after any other it keeps its start."""
-GUIDE_IPOPT = {"print_level": 0, "max_iter": 300, "tol": 1e-6, "sb": "yes", "mumps_pivot_order": 0, "mu_strategy": "adaptive"}
+GUIDE_IPOPT = {"print_level": 0, "max_iter": 300, "tol": 1e-4, "sb": "yes", "mumps_pivot_order": 0, "mu_strategy": "adaptive"}
 """The guide's IPOPT options: AMD ordering (as the horizon NLP's) and the adaptive barrier update, with which the first
-solve of the bunched column converges (docs/horizon.md, *The mission guide*)."""
+solve of the bunched column converges (docs/horizon.md, *The mission guide*). ``tol`` 1e-4 (1e-6 before 2026-12-24): the
+bunched starts' solves take 44 iterations (median) instead of 81, and every team reached each level as soon or sooner on
+``lookahead_bunched``, Fig. 1a and Fig. 1d (seed 0, 2000 steps). The first solve, from the fan, now stops near it (the
+column over 600 s: +0.011 in the mean log det, against more than +0.1 at 1e-6; ``tests/test_guide.py``); the solves
+every 25 s take it on from there. ``max_iter`` 100 was faster still but cost Fig. 1a's team 1 50 s at 1e-4 m^2."""
 
 
 @lru_cache(maxsize=8)

@@ -27,8 +27,7 @@ eq. (8) and the soft factors of eq. (19), averaged over the planned steps and we
 ``w``, the planned share of the information (so that they keep the weight relative to log
 det that they have in the paper's one-step objective).
 
-Adaptive effort (``circle_horizon``): a shorter horizon while every team circles its emitter.
-Far-out teams can be flown by a coarse plan of their whole approach first (``guide``).
+Adaptive effort (``circle_horizon``): a shorter horizon on the circles; far-out teams may fly a coarse plan first (``guide``).
 """
 
 from __future__ import annotations
@@ -43,7 +42,7 @@ from ..scenario.layout import check_plan_inputs, layout_of
 from .horizon_certify import certified, first_node_only, myopic_step
 from .horizon_compile import compile_callbacks
 from .horizon_constraints import adaptive_constraints, all_constraints, escape_pairs
-from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, from_escape, myopic_rollout, planned_masks
+from .horizon_forms import NOTHING_TO_RELAX, LiftedForm, StagewiseForm, certified_start, from_escape, myopic_rollout, planned_masks
 from .horizon_nlp import DEFAULT_IPOPT, _build, default_blocks, pack
 from .horizon_parameters import HorizonParameters
 from .horizon_settings import TERMINALS, horizon_settings, terminal_count
@@ -193,11 +192,10 @@ class RecedingHorizonPlanner:
         wrong"); IPOPT bounds its time and has a feasibility restoration.
     proximal : float, optional
         fatrop only: a fatrop solve minimises ``proximal / 2 * |u - u_start|^2`` besides the
-        objective (``u``: the node turns, rad; ``u_start``: its start's, the shifted previous
-        plan or the myopic rollout), which bounds its steps along the NLP's nearly flat
-        directions (default :data:`~planner.steering.horizon_settings.DEFAULT_PROXIMAL`; 0:
-        none). Not the relaxed retry of the rescue, whose start is one to move away from.
-        Plans report the objective without it.
+        objective (``u``: the node turns, rad; ``u_start``: its start's), which bounds its
+        steps along the NLP's nearly flat directions (default
+        :data:`~planner.steering.horizon_settings.DEFAULT_PROXIMAL`; 0: none); not in the
+        rescue's relaxed retry. Plans report the objective without it.
     split_teams : bool
         Plan each team with its own NLP while no separation row can couple two teams (every
         pair of UAVs of different teams more than ``SPLIT_FROM`` = 2.6 planned reaches apart
@@ -502,12 +500,14 @@ class RecedingHorizonPlanner:
         cold = None
         if not warm and self._lifted is not None and self.cold_start == "ipopt":
             cold, lifted = self._lifted_solve(team_sensors, constraints, start_psi, start_pos, p)
+            if not cold.accepted:  # fatrop and the rescue from the rollout certified at every step, where it helps
+                x0, start_psi, start_pos = certified_start(self, problem, x0, team_sensors, p, P, headings, S) or (x0, start_psi, start_pos)
             if cold.accepted:
                 form, problem, solver, out = self._lifted, lifted, "ipopt", cold
         if cold is None or not cold.accepted:
             out = form.solve(problem, x0, lam_x0, lam_g0, p, proximal=self.proximal)
             self.jit_used = out.jit
-            if cold is not None:  # IPOPT's cold solve failed: fatrop's from the same start follows
+            if cold is not None:  # IPOPT's cold solve failed: fatrop's from the certified rollout follows
                 log.info("cold IPOPT solve failed (%s); fatrop: %s", cold.status, out.status)
                 out.status, out.iterations, out.solver_time = (f"ipopt (cold): {cold.status}; fatrop: {out.status}", out.iterations + cold.iterations,
                                                                out.solver_time + cold.solver_time)

@@ -55,12 +55,14 @@ class Solution:
     jit: bool = False
 
 
-def myopic_rollout(planner, P, headings, S, team_sensors) -> np.ndarray:
+def myopic_rollout(planner, P, headings, S, team_sensors, certified: bool = False) -> np.ndarray:
     """Per-step headings (span, U) of ``planner``'s myopic planner flown over its horizon, estimates held: a cold start.
 
     The first step is the myopic step as the safety layer would fly it (a fallback's
     step): where the layer turns the myopic heading away, a cold start begins from the
-    admissible one, not from a first node no plan near it can certify.
+    admissible one, not from a first node no plan near it can certify. With ``certified``
+    every step is (the layer asked without committing): a flight whose chords clear every
+    obstacle and whose states stay safe (:func:`certified_start`).
     """
     myopic = planner.myopic
     psi = np.zeros((planner.span, P.shape[0]))
@@ -68,7 +70,7 @@ def myopic_rollout(planner, P, headings, S, team_sensors) -> np.ndarray:
     for k in range(planner.span):
         step = myopic._plan(P, headings, S, team_sensors, zero)
         new_h, new_p = step.headings, step.positions
-        if k == 0:
+        if k == 0 or certified:
             safe = myopic.safety.preview(P, headings, new_h, S, proposed_positions=new_p)
             new_h, new_p = safe.headings, safe.positions
         # Unwrapped, so that consecutive headings differ by the turn actually flown.
@@ -96,6 +98,31 @@ def escape_start(planner, problem, base, now, P, headings, S):
     p = planner._with_sides(base, now, sides)
     x = form.from_rollout(problem, P, headings, rollout, p)
     return (x, p) if form.violation(problem, x, p) <= FEASIBILITY_TOL else None
+
+
+def certified_start(planner, problem, x0, team_sensors, p, P, headings, S) -> tuple | None:
+    """``(x, node headings, node positions)`` of the myopic rollout certified at every step, where a cold start ``x0`` whose IPOPT solve failed violates a smooth geometry row; else None.
+
+    The rollout a cold start begins from (:func:`myopic_rollout`) is certified at its first
+    step only; beyond it the myopic step can fly into a zone's buffer (``lookahead_pocket``'s
+    AOA UAV up to 0.84 km deep), from where IPOPT finds the NLP infeasible and the rescue's
+    relaxed retry, which keeps every smooth row the start violates no worse than there
+    (:func:`~planner.steering.stagewise_bounds.relaxed_bounds`), gives plans the safety layer
+    refuses: 65 fallbacks in 2000 steps. Every step of the certified rollout is admissible,
+    so the smooth rows it violates are violated only by their buffers and smooth forms
+    (0.13 km there), and the relaxed retry's plans from it certify: 1 fallback. Where the
+    start meets every smooth row (what it violates are separation or keep-out rows, which
+    no retry relaxes) it is kept: starting those chains from the certified rollout instead
+    tripled ``lookahead_threat``'s fallbacks. ``problem`` and ``p``: the primary form's NLP
+    and parameters (node 1, and so the escape sides, is the plain rollout's).
+    """
+    g = np.array(problem.constraints(x0, p)).ravel()[problem.smooth_rows]
+    lbg, ubg, scale = problem.lbg[problem.smooth_rows], problem.ubg[problem.smooth_rows], problem.row_scale[problem.smooth_rows]
+    if not np.any(scale * np.maximum(lbg - g, g - ubg) > FEASIBILITY_TOL):
+        return None
+    psi = myopic_rollout(planner, P, headings, S, team_sensors, certified=True)
+    x = planner._form.from_rollout(problem, P, headings, psi, p)
+    return (x, *planner._form.nodes(problem, x))
 
 
 def from_escape(planner, out, taken, primary, base, now, P, headings, S):

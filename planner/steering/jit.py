@@ -57,8 +57,12 @@ def compiler_available() -> str | None:
 # instead of calling libm for the errno check; the results are bit-identical. Measured on
 # fig1a's structure (2 teams x 3, H = 20): nlp_hess_l 160 -> 128 us per evaluation, the other
 # callbacks unchanged, compilation as long as -O1 alone (about 80 s). -O2 and -O3 gave no
-# faster callbacks (within 3 %) for 1.6x and 1.7x the compilation time.
-JIT_FLAGS = ("-O1", "-fno-math-errno", "-fPIC", "-shared")
+# faster callbacks (within 3 %) for 1.6x and 1.7x the compilation time. -ffp-contract=off:
+# no fused multiply-adds, which gcc would otherwise emit where the target has them (aarch64,
+# or x86-64 with -march=native) and which round differently from the virtual machine's
+# separate multiply and add; without it the compiled callbacks would not compute the
+# virtual machine's numbers everywhere (x86-64 has no FMA by default: the same code there).
+JIT_FLAGS = ("-O1", "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
 
 
 JIT_MODES = (False, True, "auto")

@@ -177,3 +177,24 @@ def test_a_library_that_does_not_load_leaves_the_virtual_machine(auto):
     broken, planner = _positions({})
     assert broken.metadata["jit_steps"] == 0 and not planner.jit_used
     np.testing.assert_array_equal(broken.positions, vm.positions)
+
+
+def test_a_cached_solver_builds_nothing_symbolic(monkeypatch):
+    """Asking for a solver that exists (every solve does) builds no NLP: the weighted NLP is made once, when the solver
+    is (a regression of 2026-12-24 rebuilt it at every solve, 0.5 ms a call)."""
+    built = []
+    real = sw.weighted_nlp
+    monkeypatch.setattr(sw, "weighted_nlp", lambda *a, **k: built.append(1) or real(*a, **k))
+    sw.build_stagewise.cache_clear()  # a problem of another test may have its solver already
+    scenario = _scenario()
+    planner = RecedingHorizonPlanner(scenario, horizon=HORIZON, jit=False)
+    P, H, S, ts, _ = check_plan_inputs(planner.layout, scenario.uav_positions, scenario.uav_headings,
+                                       np.array([t.initial_guess for t in scenario.teams]), tuple(k for t in scenario.teams for k in t.sensors), None)
+    problem = planner.problem(ts)
+    first = problem.solver("fatrop", planner._form.options)
+    assert len(built) == 1
+    for _ in range(3):
+        assert problem.solver("fatrop", planner._form.options) is first
+        problem.solver_kernel("fatrop", planner._form.options)
+    assert len(built) == 1
+    sw.build_stagewise.cache_clear()

@@ -255,11 +255,12 @@ class StagewiseNLP(CompiledCallbacks):
         followed by ``n_g`` row weights, the reference turns and the proximal weights (one
         each per control).
         """
-        key, source, opts = self._solver_inputs(name, options)
+        key, _ = self._solver_key(name, options)
         self._switch_when_built(name)
         solver = self.solvers.get(key)
         if solver is None:
             t0 = time.perf_counter()
+            _, source, opts = self._solver_inputs(name, options)
             library = self._library(name, source, opts) if self.jit_requested else None
             solver = self._on_library(name, library, opts) if library is not None else None
             if solver is None:
@@ -268,19 +269,24 @@ class StagewiseNLP(CompiledCallbacks):
             log.info("created %s solver on the stage-wise NLP in %.2f s", name, time.perf_counter() - t0)
         return solver
 
-    def _solver_inputs(self, name: str, options: dict | None) -> tuple[tuple, dict, dict]:
-        """``(cache key, NLP, nlpsol options)`` of solver ``name`` with ``options`` (see :meth:`solver`)."""
+    def _solver_key(self, name: str, options: dict | None) -> tuple[tuple, dict]:
+        """``(cache key, merged solver options)`` of solver ``name`` with ``options`` (see :meth:`solver`): cheap, every solve asks."""
         if name not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
         merged = dict(STAGEWISE_FATROP if name == "fatrop" else STAGEWISE_IPOPT)
         merged.update(options or {})
+        return (name, tuple(sorted(merged.items()))), merged
+
+    def _solver_inputs(self, name: str, options: dict | None) -> tuple[tuple, dict, dict]:
+        """``(cache key, NLP, nlpsol options)`` of solver ``name`` with ``options``: the NLP built here (the weighted one for fatrop), only where a solver is made."""
+        key, merged = self._solver_key(name, options)
         opts = {"print_time": False, "error_on_fail": False, "equality": self.equality}
         if name == "fatrop":
             opts.update({"structure_detection": "auto", "fatrop": merged, "expand": True})
         else:
             opts.update({"ipopt": merged})
         source = weighted_nlp(self.nlp, self.control_index) if name == "fatrop" else self.nlp
-        return (name, tuple(sorted(merged.items()))), source, opts
+        return key, source, opts
 
     def solver_kernel(self, name: str, options: dict | None = None) -> BufferedFunction:
         """Solver ``name`` (:meth:`solver`) called through buffers, one kernel per thread.

@@ -198,3 +198,18 @@ def test_a_cached_solver_builds_nothing_symbolic(monkeypatch):
         problem.solver_kernel("fatrop", planner._form.options)
     assert len(built) == 1
     sw.build_stagewise.cache_clear()
+
+
+def test_compile_builds_a_dynamic_teams_nlp_as_the_run_meets_it(auto):
+    """A dynamic team's kinds are NLP parameters (masked in the structure, one per UAV): compile builds that structure,
+    and a run, whatever its allocations, starts no build."""
+    from conftest import load
+
+    full = load("fig2_dynamic.toml")
+    scenario = full.replace(teams=(full.teams[0],), events=())
+    assert scenario.teams[0].is_dynamic
+    done = RecedingHorizonPlanner(scenario, horizon=2).compile()
+    assert len(done) == 1 and done[0]["library"] is not None
+    result = simulate(scenario, steps=STEPS, mode="horizon", seed=0, planner=RecedingHorizonPlanner(scenario, horizon=2))
+    assert not list(auto.glob("*.building")) and len(list(auto.glob("*.so"))) == 1
+    assert result.metadata["jit_steps"] > 0

@@ -20,10 +20,11 @@ def _jobs(planner) -> list:
     """``(label, planner, team_sensors)`` for every NLP ``planner`` starts with (its teams' planners too)."""
     teams = planner.scenario.teams
     names = [team.name or f"team {i + 1}" for i, team in enumerate(teams)]
-    kinds = tuple(tuple(team.sensors) for team in teams)
+    # A dynamic team's kinds are parameters of the NLP (its structure has them masked): any kinds, one per UAV.
+    kinds = tuple(("SC",) * team.n_uavs if team.is_dynamic else tuple(team.sensors) for team in teams)
     jobs = [("every team" if len(kinds) > 1 else names[0], planner, kinds)]
-    for name, team, team_planner in zip(names, teams, planner.team_planners()):
-        jobs.append((name, team_planner, (tuple(team.sensors),)))
+    for name, team_kinds, team_planner in zip(names, kinds, planner.team_planners()):
+        jobs.append((name, team_planner, (team_kinds,)))
     return jobs
 
 
@@ -58,7 +59,7 @@ def compile_callbacks(planner, progress=None) -> list[dict]:
                 problem = hp.problem(kinds)
             finally:
                 hp._use(kept)
-            key, source, _ = problem._solver_inputs("fatrop", hp._form.options)
+            _, source, _ = problem._solver_inputs("fatrop", hp._form.options)
             cached = compiler_available() is not None and library_path(source, problem._label("fatrop"), "fatrop").exists()
             if progress is not None:
                 progress(f"{label}, {_nodes(config[1])}: " + ("in the cache" if cached else "compiling..."))

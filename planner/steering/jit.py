@@ -65,9 +65,6 @@ def compiler_available() -> str | None:
 JIT_FLAGS = ("-O1", "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
 
 
-JIT_MODES = (False, True, "auto")
-"""The planner's ``jit``: off, compile and wait, or use what is compiled and compile the rest in the background."""
-
 STALE_BUILD = 1800.0
 """A background build whose lock file is older than this (s) is taken to have died: another may start."""
 

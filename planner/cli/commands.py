@@ -231,6 +231,7 @@ def cmd_validate(args) -> int:
 
 def cmd_compile(args) -> int:
     """Compile the callbacks of every horizon NLP the planner starts the scenario with (:func:`~planner.steering.horizon_compile.compile_callbacks`)."""
+    from ..steering.horizon_compile import nodes_text
     from ..steering.jit import compiler_available, jit_cache_dir
 
     if compiler_available() is None:
@@ -241,7 +242,7 @@ def cmd_compile(args) -> int:
     failed = [d for d in done if d["library"] is None]
     for d in done:
         if d["library"] is not None and not d["cached"]:
-            _print(args, f"  {d['label']}, {d['nodes']} node{'' if d['nodes'] == 1 else 's'}: compiled in {d['seconds']:.0f} s")
+            _print(args, f"  {d['label']}, {nodes_text(d['nodes'])}: compiled in {d['seconds']:.0f} s")
     _print(args, f"{len(done) - len(failed)} of {len(done)} NLP(s) compiled into {jit_cache_dir()}")
     if failed:
         log.error("compilation failed for %s (run with --verbose for the compiler's message)", ", ".join(d["label"] for d in failed))

@@ -500,10 +500,10 @@ class RecedingHorizonPlanner:
         cold = None
         if not warm and self._lifted is not None and self.cold_start == "ipopt":
             cold, lifted = self._lifted_solve(team_sensors, constraints, start_psi, start_pos, p)
-            if not cold.accepted:  # fatrop and the rescue from the rollout certified at every step, where it helps
-                x0, start_psi, start_pos = certified_start(self, problem, x0, team_sensors, p, P, headings, S) or (x0, start_psi, start_pos)
             if cold.accepted:
                 form, problem, solver, out = self._lifted, lifted, "ipopt", cold
+            else:  # fatrop and the rescue from the rollout certified at every step, where it helps
+                x0, start_psi, start_pos = certified_start(self, problem, x0, team_sensors, p, P, headings, S) or (x0, start_psi, start_pos)
         if cold is None or not cold.accepted:
             out = form.solve(problem, x0, lam_x0, lam_g0, p, proximal=self.proximal)
             self.jit_used = out.jit

@@ -28,7 +28,8 @@ def _jobs(planner) -> list:
     return jobs
 
 
-def _nodes(n: int) -> str:
+def nodes_text(n: int) -> str:
+    """``"1 node"``, ``"20 nodes"``."""
     return f"{n} node" + ("" if n == 1 else "s")
 
 
@@ -47,8 +48,6 @@ def compile_callbacks(planner, progress=None) -> list[dict]:
     """
     if planner.solver != "fatrop":
         raise ValueError(f"compiled callbacks apply to solver='fatrop'; this planner's is {planner.solver!r}")
-    from .jit import compiler_available, library_path
-
     done = []
     for label, hp, kinds in _jobs(planner):
         configs = [hp._full] + ([hp._reduced] if hp._reduced is not None else [])
@@ -59,12 +58,10 @@ def compile_callbacks(planner, progress=None) -> list[dict]:
                 problem = hp.problem(kinds)
             finally:
                 hp._use(kept)
-            _, source, _ = problem._solver_inputs("fatrop", hp._form.options)
-            cached = compiler_available() is not None and library_path(source, problem._label("fatrop"), "fatrop").exists()
-            if progress is not None:
-                progress(f"{label}, {_nodes(config[1])}: " + ("in the cache" if cached else "compiling..."))
+            said = f"{label}, {nodes_text(config[1])}: "
             t0 = time.perf_counter()
-            path = problem.compile("fatrop", hp._form.options)
+            path, cached = problem.compile("fatrop", hp._form.options, before=None if progress is None else
+                                           lambda hit, said=said: progress(said + ("in the cache" if hit else "compiling...")))
             done.append({"label": label, "nodes": int(config[1]), "library": path, "seconds": time.perf_counter() - t0,
                          "cached": bool(cached)})
     return done

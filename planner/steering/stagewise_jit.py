@@ -17,7 +17,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from .jit import background_build, compiled_nlp
+from .jit import background_build, compiled_nlp, compiler_available, library_path
 
 log = logging.getLogger("planner.steering.stagewise_nlp")
 
@@ -31,19 +31,25 @@ class CompiledCallbacks:
     def _label(self, name: str) -> str:
         return f"horizon_stagewise_{hashlib.sha256(repr(self.structure).encode()).hexdigest()[:10]}_{name}"
 
-    def compile(self, name: str = "fatrop", options: dict | None = None) -> str | None:
-        """Compile solver ``name``'s callbacks into the cache now and wait (a hit returns at once): the library's path, or None without a compiler.
+    def compile(self, name: str = "fatrop", options: dict | None = None, before=None) -> tuple[str | None, bool]:
+        """Compile solver ``name``'s callbacks into the cache now and wait: ``(library path or None without a compiler, it was in the cache)``.
 
         What ``jit="auto"`` would compile in the background on first use
-        (``RecedingHorizonPlanner.compile``, ``uavplan compile``). A planner that asked for
-        compiled callbacks (``jit`` True or ``"auto"``) uses them from its next solve.
+        (``RecedingHorizonPlanner.compile``, ``uavplan compile``). ``before(cached)``, if
+        given, is called once the cache has been looked in, before any compilation. A
+        planner that asked for compiled callbacks (``jit`` True or ``"auto"``) uses them
+        from its next solve.
         """
-        _, source, opts = self._solver_inputs(name, options)
-        path = compiled_nlp(source, self._label(name), name, opts)
+        source, opts = self._solver_inputs(name, options)
+        label = self._label(name)
+        cached = compiler_available() is not None and library_path(source, label, name).exists()
+        if before is not None:
+            before(cached)
+        path = compiled_nlp(source, label, name, opts)
         if path is not None and self.jit_requested and self.jit_libraries.get(name) is None:
             self.jit_libraries.pop(name, None)
             self.jit_pending[name] = [Path(path), 0.0]  # the next solver() call switches to it
-        return path
+        return path, cached
 
     def _library(self, name: str, source: dict, opts: dict) -> str | None:
         """The compiled callbacks of solver ``name`` (first call: compiled, or with ``jit="auto"`` a background build started); None meanwhile or without them."""

@@ -260,7 +260,7 @@ class StagewiseNLP(CompiledCallbacks):
         solver = self.solvers.get(key)
         if solver is None:
             t0 = time.perf_counter()
-            _, source, opts = self._solver_inputs(name, options)
+            source, opts = self._solver_inputs(name, options)
             library = self._library(name, source, opts) if self.jit_requested else None
             solver = self._on_library(name, library, opts) if library is not None else None
             if solver is None:
@@ -277,16 +277,16 @@ class StagewiseNLP(CompiledCallbacks):
         merged.update(options or {})
         return (name, tuple(sorted(merged.items()))), merged
 
-    def _solver_inputs(self, name: str, options: dict | None) -> tuple[tuple, dict, dict]:
-        """``(cache key, NLP, nlpsol options)`` of solver ``name`` with ``options``: the NLP built here (the weighted one for fatrop), only where a solver is made."""
-        key, merged = self._solver_key(name, options)
+    def _solver_inputs(self, name: str, options: dict | None) -> tuple[dict, dict]:
+        """``(NLP, nlpsol options)`` of solver ``name`` with ``options``: the NLP built here (the weighted one for fatrop), only where a solver is made."""
+        _, merged = self._solver_key(name, options)
         opts = {"print_time": False, "error_on_fail": False, "equality": self.equality}
         if name == "fatrop":
             opts.update({"structure_detection": "auto", "fatrop": merged, "expand": True})
         else:
             opts.update({"ipopt": merged})
         source = weighted_nlp(self.nlp, self.control_index) if name == "fatrop" else self.nlp
-        return key, source, opts
+        return source, opts
 
     def solver_kernel(self, name: str, options: dict | None = None) -> BufferedFunction:
         """Solver ``name`` (:meth:`solver`) called through buffers, one kernel per thread.

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import load
-from safety_oracles import chord_enters_polygon
+from safety_oracles import chord_enters_polygon, closest_approach_linear
 
 from planner import RecedingHorizonPlanner
 from planner.steering import horizon_forms
@@ -69,6 +69,11 @@ def test_the_cold_plan_from_the_pocket_is_certified_and_was_refused_before(pocke
     assert plan.status.startswith("ipopt (cold): Infeasible_Problem_Detected; fatrop:")  # IPOPT from the plain rollout failed
     layer = planner.myopic.safety
     assert layer.admissible(P, H, plan.headings, S, proposed_positions=plan.positions, commit=False)
+    # the executed chords, by the oracles independent of the safety layer: out of the zone, the pairs apart
+    zone = pocket.no_fly_zones[0].vertices
+    assert not any(chord_enters_polygon(P[u], plan.positions[u], zone) for u in range(P.shape[0]))
+    assert min(closest_approach_linear(P[a], plan.positions[a], P[b], plan.positions[b])
+               for a in range(P.shape[0]) for b in range(a + 1, P.shape[0])) >= pocket.min_separation
     # Without the certified start the same chain runs from the plain rollout, and the layer refuses its plan.
     monkeypatch.setattr(horizon_forms, "certified_start", lambda *args: None)
     monkeypatch.setattr("planner.steering.horizon.certified_start", lambda *args: None)

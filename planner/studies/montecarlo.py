@@ -207,10 +207,9 @@ def _campaign_identity(scenario_toml: str, mode, steps, seq: np.random.SeedSeque
         "horizon": horizon if mode == "horizon" else None,
         "gradient": gradient,
     }
-    kept = {k: v for k, v in options if k not in NOT_IDENTITY}
-    if kept and mode == "horizon":  # only when given: campaigns begun before the options resume
-        identity["horizon_options"] = kept
-    return identity
+    if options and mode == "horizon":  # only when given: campaigns begun before the options resume
+        identity["horizon_options"] = dict(options)
+    return _comparable(identity)
 
 
 NOT_IDENTITY = ("jit",)
@@ -218,7 +217,7 @@ NOT_IDENTITY = ("jit",)
 
 
 def _comparable(identity: dict) -> dict:
-    """A stored identity without the options of :data:`NOT_IDENTITY` (campaigns begun when they counted resume)."""
+    """``identity`` without the options of :data:`NOT_IDENTITY`, and without ``horizon_options`` where none is left (a stored one: campaigns begun when they counted resume)."""
     options = identity.get("horizon_options")
     if not isinstance(options, dict):
         return identity

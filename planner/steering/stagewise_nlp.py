@@ -170,8 +170,7 @@ class StagewiseNLP(CompiledCallbacks):
     structure : dict
         The structure key (team sensors, blocks, counts).
     jit_requested : {False, True, "auto"}
-        The planner's ``jit`` (:mod:`planner.steering.jit`).
-        Compiled callbacks were asked for.
+        The planner's ``jit`` (:mod:`planner.steering.jit`): compiled callbacks asked for, and how.
     jit_pending : dict
         Solver name -> path of the library a background build (``jit="auto"``) is making;
         :meth:`solver` switches to it once it is there.
